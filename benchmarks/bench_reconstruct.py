@@ -4,7 +4,8 @@
 Each reconstruction is a `sgpose reconstruct` subprocess (its own peak RSS); masks come from
 `sgpose masks --out` (a mirror of the read-only dataset). The GT meshes are read only for the
 accuracy / completeness columns. Baseline bar (../shared/reference/lmo-baseline-fit.md, plain
-surfel fit on the driller, 8 min): acc 0.10 / 0.55 / 0.77 at 1 / 3 / 5 mm.
+surfel fit on the driller, 8 min): acc 0.10 / 0.55 / 0.77 at 1 / 3 / 5 mm. The last three
+columns score the rendered surface (median-depth pixels of the given views, back-projected).
 Run: .venv/bin/python benchmarks/bench_reconstruct.py [--objects ape,driller] [--ablate cat]
      [--iterations N] [--no-ablations]
 """
@@ -24,8 +25,7 @@ from _common import LMO, REPO
 
 OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
 ABLATIONS = [("full", []), ("no warp", ["--no-warp"]), ("no prune", ["--no-prune"]),
-             ("no geo", ["--no-geo"]), ("plain fit", ["--no-warp", "--no-prune", "--no-normal"]),
-             ("init sfm", ["--init", "sfm"])]
+             ("no geo", ["--no-geo"]), ("init sfm", ["--init", "sfm"])]
 
 
 def sg(ws: Path, *args: str) -> subprocess.CompletedProcess:
@@ -46,7 +46,9 @@ def run_recon(ws: Path, name: str, obj: int, extra: list[str], iters: int | None
     if p.returncode != 0:
         return {"name": name, "error": p.stderr.strip().splitlines()[-1] if p.stderr else "?"}
     m = json.loads((ws / "splats" / f"obj_{obj:06d}" / "metrics.json").read_text())
+    surf = {f"s_{k}": v for k, v in m.get("surface", {}).items()}
     return {"name": name, "minutes": wall, "surfels": m["surfels"], **m.get("pointcloud", {}),
+            **surf,
             "psnr": m.get("heldout_psnr"), "iou": m.get("heldout_mask_iou"),
             "rss_gib": max(rss, before) / 2 ** 20}
 
@@ -56,7 +58,8 @@ def row(label: str, r: dict) -> str:
         return f"{label:<22} failed: {r['error']}"
     return (f"{label:<22}{r['minutes']:>7.1f}{r['surfels']:>8}{r['acc@1mm']:>7.3f}"
             f"{r['acc@3mm']:>7.3f}{r['acc@5mm']:>7.3f}{r['comp@5mm']:>8.3f}"
-            f"{r['median_mm']:>8.2f}{r['psnr']:>8.2f}{r['iou']:>7.3f}{r['rss_gib']:>7.2f}")
+            f"{r['median_mm']:>8.2f}{r['psnr']:>8.2f}{r['iou']:>7.3f}{r['rss_gib']:>7.2f}"
+            f"   {r['s_acc@1mm']:.3f} {r['s_acc@3mm']:.3f} {r['s_acc@5mm']:.3f}")
 
 
 def main() -> None:
@@ -81,7 +84,7 @@ def main() -> None:
                "10", "--min-visib", "0.9")
         assert p.returncode == 0, p.stderr
     head = (f"{'run':<22}{'min':>7}{'surfels':>8}{'acc@1':>7}{'acc@3':>7}{'acc@5':>7}"
-            f"{'comp@5':>8}{'med mm':>8}{'PSNR':>8}{'IoU':>7}{'GiB':>7}")
+            f"{'comp@5':>8}{'med mm':>8}{'PSNR':>8}{'IoU':>7}{'GiB':>7}   surface acc@1/3/5")
     print(f"LM-O, 10 views per object, CPU preset"
           f"{'' if not a.iterations else f' ({a.iterations} iterations)'}; workspace {ws}")
     print(head)

@@ -178,3 +178,59 @@ def test_native_resolution_crops_of_different_sizes(run_cli, mug_views):
     from sgpose_cli.bop.io import read_image
     sheet = read_image(ws / "splats/obj_000001/views.png")
     assert sheet.shape[1] == 4 * 128 and sheet.shape[0] == 5 * 128
+
+
+def _frontal_pair(depths=(0.5, 0.52)):
+    """Fronto-parallel surfels on the axis of the first camera (a second one is 11 deg off)."""
+    from sgpose_cli.recon.data import View
+    from sgpose_cli.recon.model import Surfels
+    n = len(depths)
+    cfg = ReconConfig(iterations=1, hidden_weight_px=0.1)
+    K = np.array([[40.0, 0, 15.5], [0, 40.0, 15.5], [0, 0, 1]])
+    def view(R):  # a camera looking at (0, 0, 0.5) m
+        t = np.array([0, 0, 0.5]) - R @ np.array([0, 0, 0.5])
+        return View(0, np.zeros((32, 32, 3), np.float32), np.ones((32, 32), bool),
+                    np.zeros((32, 32), bool), K, R, t)
+    c, s = np.cos(0.2), np.sin(0.2)
+    params = {"means": torch.tensor([[0.0, 0.0, z] for z in depths]),
+              "quats": torch.tensor([[1.0, 0, 0, 0]] * n),
+              "log_scales": torch.log(torch.full((n, 2), 0.05)),
+              "logit_opacity": torch.full((n,), 4.6),       # o = 0.99
+              "sh0": torch.zeros(n, 1, 3), "shN": torch.zeros(n, 3, 3)}
+    tr = Trainer([view(np.eye(3)), view(np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]))], cfg)
+    tr.model = Surfels(params, cfg, extent=1.0)
+    return tr
+
+
+def test_view_weights_equal_the_blend_weights_and_hidden_surfels_go():
+    """Per-surfel weight sums equal the compositing weights from single-surfel alphas
+    (front: sum a_f, behind it: sum (1 - a_f) a_b) and add up to the rendered alpha; with a
+    threshold between the two, the back surfel is pruned and the front one stays."""
+    from sgpose_cli.recon.model import Surfels
+    from sgpose_cli.recon.trainer import render
+    tr = _frontal_pair()
+    W = tr.view_weights()
+    assert W.shape == (2, 2)
+    for k, v in enumerate(tr.views):
+        both = float(render(tr.model, v, 0)["alpha"].detach().sum())
+        a = []
+        for i in range(2):
+            one = Surfels({n: p.detach()[i:i + 1] for n, p in tr.model.p.items()}, tr.cfg, 1.0)
+            a.append(render(one, v, 0)["alpha"].detach())
+        want = [float(a[0].sum()), float(((1 - a[0]) * a[1]).sum())]
+        assert abs(float(W[0, k]) - want[0]) < 1e-3 * want[0]
+        assert abs(float(W[1, k]) - want[1]) < 1e-3 * want[0]
+        assert abs(float(W[:, k].sum()) - both) < 1e-3 * both
+    tr.cfg.hidden_weight_px = 0.5 * float(W[1].max() + W[0].max())
+    assert tr.prune_hidden(min_keep=1) == 1
+    assert len(tr.model) == 1 and abs(float(tr.model.p["means"][0, 2].detach()) - 0.5) < 1e-9
+
+
+def test_surface_points_lie_on_the_rendered_plane():
+    """Back-projected median-depth pixels of a fronto-parallel surfel at z = 0.5 m lie on that
+    plane (mm, model frame)."""
+    from sgpose_cli.recon.report import surface_points
+    tr = _frontal_pair(depths=(0.5,))
+    P = surface_points(tr, tr.views[:1])
+    assert len(P) > 50
+    assert np.abs(P[:, 2] - 500.0).max() < 1e-2

@@ -81,6 +81,7 @@ def reconstruct_cmd(ctx: click.Context, objs, views_file, preset, iterations, re
                                       "heldout_mask_iou") if k in m}
             if "pointcloud" in m:
                 keep.update(m["pointcloud"])
+                keep.update({f"surface_{k}": v for k, v in m["surface"].items()})
             return keep
 
         return Unit(name=f"obj_{obj_id:06d}",

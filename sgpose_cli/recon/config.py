@@ -20,7 +20,7 @@ class ReconConfig:
 
     preset: str = "cpu"
     iterations: int = 3000
-    resolution: int = 128          # long side of the training crop (px); 0 = native crop size
+    resolution: int = 0            # side of the training crop (px); 0 = native crop size
     crop_pad: float = 0.15         # crop = mask bbox grown by this share on each side
     seed: int = 0
     # initialisation
@@ -33,8 +33,8 @@ class ReconConfig:
     sh_degree: int = 1
     sh_every: float = 1000 / FULL  # raise the active SH degree this often
     # optimiser (2DGS), xyz lr scaled by the camera extent, decaying 100x
-    lr_means: float = 1.6e-4
-    lr_means_final: float = 1.6e-6
+    lr_means: float = 1e-5         # 2DGS: 1.6e-4 -> 1.6e-6 (the gpu preset); see preset()
+    lr_means_final: float = 1e-7
     lr_sh0: float = 0.0025
     lr_shN: float = 0.0025 / 20
     lr_opacity: float = 0.05
@@ -66,7 +66,9 @@ class ReconConfig:
     prune_opacity: float = 0.05
     max_screen_frac: float = 0.15  # prune surfels wider (3-sigma radius) than this x crop size
     max_world_frac: float = 0.1
-    opacity_reset_every: float = 3000 / FULL
+    opacity_reset_every: float = 0.0   # 0 = no opacity resets (2DGS: 3000 / FULL, gpu preset)
+    big_prune_from: float = 1.0    # 2DGS: 3000 / FULL (gpu preset); 1.0 = never  # screen / world size pruning starts here (2DGS: after
+    #                                      the first opacity reset interval)
     max_surfels: int = 60000
     # online floater pruning (alpha depth vs peak depth, SparseGS rule)
     prune: bool = True
@@ -75,6 +77,9 @@ class ReconConfig:
     prune_power: float = -4.0
     prune_mode: str = "peak"       # peak: the max-weight surfel of each candidate pixel;
     #                                  front: SparseGS, every surfel from the first through the peak
+    # after training: drop surfels that no given view sees (blend weight summed over the view's
+    # pixels below this, in px, in every view): hidden interior surfels change no render
+    hidden_weight_px: float = 0.1
     # bookkeeping
     checkpoint_every: int = 250
     log_every: int = 10
@@ -85,10 +90,18 @@ class ReconConfig:
 
 
 def preset(name: str) -> ReconConfig:
-    """The `cpu` preset (3k iterations, 128 px, SH 1) or the paper's `gpu` schedule."""
+    """The `cpu` preset (3k iterations, native crops, SH 1) or the paper's `gpu` schedule.
+
+    The cpu preset departs from 2DGS where a 3k-iteration sparse-view run measured better on
+    LM-O (docs/reconstruct.md, "CPU preset"): a 16x lower xyz learning rate (centres that
+    drift fit the 10 images off the surface), no opacity resets (a reset every 300 iterations
+    leaves too few steps to recover) and no size pruning that 2DGS ties to the first reset.
+    The gpu preset keeps the 2DGS / paper values.
+    """
     if name == "cpu":
         return ReconConfig()
     if name == "gpu":
         return ReconConfig(preset="gpu", iterations=30000, resolution=0, sh_degree=3,
-                           checkpoint_every=2000)
+                           checkpoint_every=2000, lr_means=1.6e-4, lr_means_final=1.6e-6,
+                           opacity_reset_every=3000 / FULL, big_prune_from=3000 / FULL)
     raise ValueError(f"unknown preset {name!r} (cpu or gpu)")

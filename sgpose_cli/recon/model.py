@@ -167,7 +167,7 @@ class Surfels:
             self.keep(keep)
         op = self.opacity.detach()
         keep = op >= cfg.prune_opacity if prune_transparent else torch.ones_like(op, dtype=bool)
-        if it > self.cfg.at(cfg.opacity_reset_every):
+        if it > cfg.at(cfg.big_prune_from):
             keep &= self.max_radii <= cfg.max_screen_frac * crop
             keep &= self.scales.detach().max(1).values <= cfg.max_world_frac * size
         if keep.sum() < MIN_KEEP:

@@ -33,6 +33,21 @@ def heldout_scores(tr: Trainer, views: list[View]) -> dict[str, float]:
             "heldout_ssim": float(np.mean(ss)), "heldout_mask_iou": float(np.mean(ious))}
 
 
+@torch.no_grad()
+def surface_points(tr: Trainer, views: list[View]) -> np.ndarray:
+    """Rendered surface of the given views: median-depth pixels (alpha > 0.5, inside the mask)
+    back-projected into the model frame, mm. This is the geometry the XYZ maps are made of."""
+    pts = []
+    for v in views:
+        out = render(tr.model, v, tr.degree(tr.it))
+        sel = (out["alpha"].numpy() > 0.5) & v.mask & (out["depth_median"].numpy() > 0)
+        ys, xs = np.nonzero(sel)
+        rays = np.linalg.solve(v.K, np.stack([xs, ys, np.ones_like(xs)]).astype(np.float64))
+        cam = rays.T * out["depth_median"].numpy()[sel].astype(np.float64)[:, None]
+        pts.append((cam - v.t[None]) @ v.R * 1000.0)     # x_model = R^T (x_cam - t)
+    return np.concatenate(pts) if pts else np.zeros((0, 3))
+
+
 def _png(fig) -> bytes:
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)

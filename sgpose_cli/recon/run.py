@@ -13,7 +13,7 @@ import torch
 
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import load_view
-from sgpose_cli.recon.report import heldout_scores, train_curve, views_sheet
+from sgpose_cli.recon.report import heldout_scores, surface_points, train_curve, views_sheet
 from sgpose_cli.recon.trainer import Trainer
 from sgpose_cli.splat.ply import write_splat_ply
 from sgpose_cli.steps.atomic import atomic_write_text
@@ -65,6 +65,7 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig, eval_model: Path | N
         gt = load_ply(eval_model)
         keep = splat.opacities >= 0.5
         metrics["pointcloud"] = point_cloud_scores(splat.means[keep], gt.pts, gt.faces)
+        metrics["surface"] = point_cloud_scores(surface_points(tr, views), gt.pts, gt.faces)
         metrics["eval_model"] = str(eval_model)
     atomic_write_text(out_dir / "config.toml", to_toml("reconstruct", dataclasses.asdict(cfg)))
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=1, default=float))

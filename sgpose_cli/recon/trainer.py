@@ -19,11 +19,12 @@ from sgpose_cli.recon import losses
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
 from sgpose_cli.recon.init import carve_box, cuboid_points
-from sgpose_cli.recon.model import Surfels
+from sgpose_cli.recon.model import MIN_KEEP, Surfels
 from sgpose_cli.recon.prune import floater_pixels, surfels_to_prune
 from sgpose_cli.recon.warp import synthetic_views
 from sgpose_cli.splat.project import project
 from sgpose_cli.splat.rasterize import rasterize_surfels
+from sgpose_cli.splat.sh import C0 as SH_C0
 from sgpose_cli.steps.atomic import atomic_write_bytes
 
 
@@ -154,17 +155,18 @@ class Trainer:
     def _after(self, it: int) -> None:
         """Milestones that run after the optimiser step of iteration `it`."""
         cfg, m = self.cfg, self.model
+        resets = cfg.opacity_reset_every > 0
+        reset = cfg.at(cfg.opacity_reset_every) if resets else 0
         if (cfg.at(cfg.densify_from) < it < cfg.at(cfg.densify_until)
                 and it % cfg.densify_every == 0):
             gen = torch.Generator().manual_seed(cfg.seed * 1000003 + it)
-            since_reset = it % cfg.at(cfg.opacity_reset_every)
+            since_reset = it % reset if resets else it
             ev = m.densify_and_prune(self.size, it, gen, max(self.views[0].mask.shape),
-                                     prune_transparent=it < cfg.at(cfg.opacity_reset_every)
+                                     prune_transparent=not resets or it < reset
                                      or since_reset == 0 or since_reset > cfg.densify_every)
             self.events.append({"it": it, "event": "densify", **ev, "surfels": len(m)})
-        reset = cfg.at(cfg.opacity_reset_every)
-        if (it < cfg.at(cfg.densify_until) - 2 * cfg.densify_every and it % reset == 0
-                and reset >= 3 * cfg.densify_every):
+        if (resets and it < cfg.at(cfg.densify_until) - 2 * cfg.densify_every
+                and it % reset == 0 and reset >= 3 * cfg.densify_every):
             m.reset_opacity()
             self.events.append({"it": it, "event": "opacity_reset"})
         if cfg.warp and self._in(it, cfg.warp_at):
@@ -213,6 +215,34 @@ class Trainer:
         m.keep(keep)
         return len(doomed)
 
+    @torch.no_grad()
+    def view_weights(self) -> torch.Tensor:
+        """(N, V) blend weight of each surfel summed over each given view's pixels (px)."""
+        m, deg = self.model, self.degree(self.it)
+        cols = []
+        for v in self.views:
+            h, w = v.mask.shape
+            # rgb = sum_i w_i c_i, so d(sum of the red channel)/d(c_i) = sum over pixels of w_i;
+            # sh0 = 0.5 / C0 makes every colour 1 (inside the clamp, so the derivative is exact)
+            sh0 = torch.full((len(m), 1, 3), 0.5 / SH_C0, requires_grad=True)
+            with torch.enable_grad():
+                out = rasterize_surfels(m.p["means"], m.p["quats"], m.scales, m.opacity, sh0,
+                                        _t(v.K), _t(v.R), _t(v.t), w, h, sh_degree=0)
+                out["rgb"][..., 0].sum().backward()
+            cols.append(sh0.grad[:, 0, 0] / SH_C0)
+        return torch.stack(cols, 1)
+
+    @torch.no_grad()
+    def prune_hidden(self, min_keep: int = MIN_KEEP) -> int:
+        """Remove the surfels no given view sees (weight < cfg.hidden_weight_px in each)."""
+        if self.cfg.hidden_weight_px <= 0:
+            return 0
+        seen = self.view_weights().max(1).values >= self.cfg.hidden_weight_px
+        if int(seen.sum()) < min_keep:
+            return 0
+        self.model.keep(seen)
+        return int((~seen).sum())
+
     # -- run ---------------------------------------------------------------------------------
     def train(self, progress: Callable[[dict], None] | None = None) -> None:
         """Run (or resume) to cfg.iterations; checkpoints every cfg.checkpoint_every."""
@@ -228,5 +258,9 @@ class Trainer:
                 self.log.append(rec)
             if progress:
                 progress(rec)
+            if it == cfg.iterations:
+                n = self.prune_hidden()
+                self.events.append({"it": it, "event": "hidden_prune", "pruned": n,
+                                    "surfels": len(self.model)})
             if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
                 self.save()
