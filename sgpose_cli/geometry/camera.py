@@ -17,6 +17,14 @@ def project_pts(pts: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) ->
     return uvw[:, :2] / uvw[:, 2:3]
 
 
+def backproject_pixels(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, K: np.ndarray,
+                       R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Model-frame points (N, 3) of pixels (xs, ys) at z-depth z (the unit of t)."""
+    rays = np.linalg.solve(K, np.stack([xs, ys, np.ones_like(xs)]).astype(np.float64))
+    cam = rays.T * np.asarray(z, np.float64)[:, None]
+    return (cam - t) @ R                    # R^T (x_cam - t), row vectors
+
+
 def bbox_from_mask(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> list[int]:
     """[x, y, w, h] with w = max - min (bop_toolkit `misc.calc_2d_bbox`); [-1]*4 when empty."""
     ys, xs = np.nonzero(mask)

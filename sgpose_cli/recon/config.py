@@ -67,8 +67,8 @@ class ReconConfig:
     max_screen_frac: float = 0.15  # prune surfels wider (3-sigma radius) than this x crop size
     max_world_frac: float = 0.1
     opacity_reset_every: float = 0.0   # 0 = no opacity resets (2DGS: 3000 / FULL, gpu preset)
-    big_prune_from: float = 1.0    # 2DGS: 3000 / FULL (gpu preset); 1.0 = never  # screen / world size pruning starts here (2DGS: after
-    #                                      the first opacity reset interval)
+    big_prune_from: float = 1.0    # screen / world size pruning starts here; 1.0 = never
+    #                                (2DGS: after the first reset interval, 3000 / FULL: gpu)
     max_surfels: int = 60000
     # online floater pruning (alpha depth vs peak depth, SparseGS rule)
     prune: bool = True

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sgpose_cli.geometry.camera import backproject_pixels
 from sgpose_cli.recon import losses
 from sgpose_cli.recon.data import View
 from sgpose_cli.recon.trainer import Trainer, render
@@ -42,9 +43,8 @@ def surface_points(tr: Trainer, views: list[View]) -> np.ndarray:
         out = render(tr.model, v, tr.degree(tr.it))
         sel = (out["alpha"].numpy() > 0.5) & v.mask & (out["depth_median"].numpy() > 0)
         ys, xs = np.nonzero(sel)
-        rays = np.linalg.solve(v.K, np.stack([xs, ys, np.ones_like(xs)]).astype(np.float64))
-        cam = rays.T * out["depth_median"].numpy()[sel].astype(np.float64)[:, None]
-        pts.append((cam - v.t[None]) @ v.R * 1000.0)     # x_model = R^T (x_cam - t)
+        z = out["depth_median"].numpy()[sel]
+        pts.append(backproject_pixels(xs, ys, z, v.K, v.R, v.t) * 1000.0)
     return np.concatenate(pts) if pts else np.zeros((0, 3))
 
 

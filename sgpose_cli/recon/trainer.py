@@ -218,7 +218,7 @@ class Trainer:
     @torch.no_grad()
     def view_weights(self) -> torch.Tensor:
         """(N, V) blend weight of each surfel summed over each given view's pixels (px)."""
-        m, deg = self.model, self.degree(self.it)
+        m = self.model
         cols = []
         for v in self.views:
             h, w = v.mask.shape

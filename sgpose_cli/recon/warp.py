@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sgpose_cli.geometry.camera import backproject_pixels
 from sgpose_cli.geometry.rotations import euler_xyz_matrix
 from sgpose_cli.recon.data import View
 
@@ -31,8 +32,7 @@ def forward_warp(image: np.ndarray, depth: np.ndarray, valid: np.ndarray, K: np.
     h, w = depth.shape
     ys, xs = np.nonzero(valid & (depth > 0))
     d = depth[ys, xs]
-    Xc = (np.linalg.solve(K, np.stack([xs, ys, np.ones_like(xs)]).astype(np.float64)) * d).T
-    Xo = (Xc - t) @ R                       # R^T (Xc - t), row vectors
+    Xo = backproject_pixels(xs, ys, d, K, R, t)
     X2 = Xo @ R2.T + t2
     ok = X2[:, 2] > 1e-6
     uvw = X2 @ K.T
