@@ -49,6 +49,31 @@ def test_crop_intrinsics_are_exact(mug_views):
     np.testing.assert_allclose(u_crop, s * (u_full - [x0, y0] + 0.5) - 0.5, atol=1e-9)
 
 
+def test_min_resolution_upsamples_small_crops_only(mug_views):
+    """Native crops below min_resolution are upsampled to it, with K scaled exactly; larger
+    ones stay native; a fixed resolution overrides both."""
+    from pathlib import Path
+
+    from sgpose_cli.recon.data import crop_size
+    assert crop_size(80, 0, 128) == 128 and crop_size(200, 0, 128) == 200
+    assert crop_size(80, 64, 128) == 64 and crop_size(80, 0, 0) == 80
+    ws, doc = mug_views
+    r = doc["selected"][0]
+    root = Path(doc["dataset"])
+    native = load_view(root, r, 0, 0.15)
+    side = native.image.shape[0]
+    up = load_view(root, r, 0, 0.15, min_resolution=2 * side)
+    assert up.image.shape[:2] == (2 * side, 2 * side)
+    # a pixel centre u of the native crop is at 2 (u + 0.5) - 0.5 in the upsampled one
+    X = native.R @ np.array([0.005, 0.01, -0.01]) + native.t
+    u_nat = (native.K @ X)[:2] / X[2]
+    u_up = (up.K @ X)[:2] / X[2]
+    np.testing.assert_allclose(u_up, 2 * (u_nat + 0.5) - 0.5, atol=1e-9)
+    assert abs(up.mask.mean() - native.mask.mean()) < 0.02
+    same = load_view(root, r, 0, 0.15, min_resolution=side // 2)
+    assert same.image.shape == native.image.shape
+
+
 def test_carved_cuboid_contains_object_and_is_tight(mug_views, example_root):
     ws, doc = mug_views
     lo, hi = carve_box(_views(doc, res=96), grid=64, margin=0.10)

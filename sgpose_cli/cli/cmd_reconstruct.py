@@ -22,7 +22,7 @@ from sgpose_cli.steps.engine import StepEngine, Unit
 @click.option("--iterations", type=click.IntRange(1), default=None,
               help="Total iterations (milestones keep their fractions).")
 @click.option("--resolution", type=click.IntRange(0), default=None,
-              help="Training crop size in px (0 = native crop).")
+              help="Training crop size in px (0 = native crop, raised to min_resolution).")
 @click.option("--init", type=click.Choice(["cuboid", "sfm"]), default="cuboid",
               show_default=True)
 @click.option("--no-warp", is_flag=True, help="Ablation: no synthetic view warping.")

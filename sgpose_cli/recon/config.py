@@ -21,6 +21,8 @@ class ReconConfig:
     preset: str = "cpu"
     iterations: int = 3000
     resolution: int = 0            # side of the training crop (px); 0 = native crop size
+    min_resolution: int = 256      # with resolution 0: smaller native crops are upsampled to
+    #                                this (LM-O ape/cat crops are 72-120 px; docs/reconstruct.md)
     crop_pad: float = 0.15         # crop = mask bbox grown by this share on each side
     seed: int = 0
     # initialisation
@@ -90,18 +92,20 @@ class ReconConfig:
 
 
 def preset(name: str) -> ReconConfig:
-    """The `cpu` preset (3k iterations, native crops, SH 1) or the paper's `gpu` schedule.
+    """The `cpu` preset (3k iterations, native crops of at least 256 px, SH 1) or the paper's
+    `gpu` schedule.
 
     The cpu preset departs from 2DGS where a 3k-iteration sparse-view run measured better on
     LM-O (docs/reconstruct.md, "CPU preset"): a 16x lower xyz learning rate (centres that
     drift fit the 10 images off the surface), no opacity resets (a reset every 300 iterations
-    leaves too few steps to recover) and no size pruning that 2DGS ties to the first reset.
-    The gpu preset keeps the 2DGS / paper values.
+    leaves too few steps to recover), no size pruning that 2DGS ties to the first reset, and
+    small crops upsampled to 256 px (the filter and densify threshold are in pixels). The gpu preset keeps the 2DGS / paper values.
     """
     if name == "cpu":
         return ReconConfig()
     if name == "gpu":
-        return ReconConfig(preset="gpu", iterations=30000, resolution=0, sh_degree=3,
+        return ReconConfig(preset="gpu", iterations=30000, resolution=0, min_resolution=0,
+                           sh_degree=3,
                            checkpoint_every=2000, lr_means=1.6e-4, lr_means_final=1.6e-6,
                            opacity_reset_every=3000 / FULL, big_prune_from=3000 / FULL)
     raise ValueError(f"unknown preset {name!r} (cpu or gpu)")

@@ -61,7 +61,16 @@ def _crop(img: np.ndarray, x0: int, y0: int, side: int) -> np.ndarray:
     return out
 
 
-def load_view(ds_root: Path, rec: dict[str, Any], resolution: int, pad: float) -> View:
+def crop_size(side: int, resolution: int, min_resolution: int = 0) -> int:
+    """Training side (px) of a native crop of `side` px: `resolution` if > 0, else the native
+    side raised to `min_resolution` (small objects are upsampled, larger ones stay native)."""
+    if resolution > 0:
+        return resolution
+    return max(side, min_resolution)
+
+
+def load_view(ds_root: Path, rec: dict[str, Any], resolution: int, pad: float,
+              min_resolution: int = 0) -> View:
     """Crop one views-file record; needs its `mask_visib` (and uses `mask` when present)."""
     import cv2
 
@@ -76,8 +85,8 @@ def load_view(ds_root: Path, rec: dict[str, Any], resolution: int, pad: float) -
     if not vis.any():
         raise InvalidInputError(mpath, "visible mask is empty")
     x0, y0, side = crop_box(full | vis, pad)
-    s = 1.0 if resolution <= 0 else resolution / side
-    size = side if resolution <= 0 else resolution
+    size = crop_size(side, resolution, min_resolution)
+    s = size / side
     K = crop_K(np.asarray(rec["cam_K"], float).reshape(3, 3), x0, y0, s)
     ci = _crop(img, x0, y0, side)
     cv = _crop(vis.astype(np.float32), x0, y0, side)

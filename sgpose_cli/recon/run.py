@@ -36,7 +36,8 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig, eval_model: Path | N
                 progress: Callable[[dict], None] | None = None) -> dict:
     """Train one object from a views document; write everything into out_dir; return metrics."""
     root = Path(doc["dataset"])
-    views = [load_view(root, r, cfg.resolution, cfg.crop_pad) for r in doc["selected"]]
+    views = [load_view(root, r, cfg.resolution, cfg.crop_pad, cfg.min_resolution)
+             for r in doc["selected"]]
     t0 = time.time()
     tr = Trainer(views, cfg, ckpt_dir=out_dir / "ckpt")
     if cfg.init == "sfm" and tr.it == 0:
@@ -51,7 +52,8 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig, eval_model: Path | N
     splat = tr.model.to_splat("mm")
     write_splat_ply(out_dir / "point_cloud.ply", splat, layout="3dgs")
     write_splat_ply(out_dir / "point_cloud_2dgs.ply", splat, layout="2dgs")
-    held = [load_view(root, r, cfg.resolution, cfg.crop_pad) for r in heldout_records(doc)]
+    held = [load_view(root, r, cfg.resolution, cfg.crop_pad, cfg.min_resolution)
+            for r in heldout_records(doc)]
     metrics = {"obj_id": doc["obj_id"], "iterations": tr.it, "resumed_at": resumed_at,
                "train_minutes": tr.elapsed / 60.0, "wall_minutes": (time.time() - t0) / 60.0,
                "surfels": len(tr.model),
