@@ -99,7 +99,8 @@ def preset(name: str) -> ReconConfig:
     LM-O (docs/reconstruct.md, "CPU preset"): a 16x lower xyz learning rate (centres that
     drift fit the 10 images off the surface), no opacity resets (a reset every 300 iterations
     leaves too few steps to recover), no size pruning that 2DGS ties to the first reset, and
-    small crops upsampled to 256 px (the filter and densify threshold are in pixels). The gpu preset keeps the 2DGS / paper values.
+    small crops upsampled to 256 px (the filter and densify threshold are in pixels). The gpu
+    preset keeps the 2DGS / paper values.
     """
     if name == "cpu":
         return ReconConfig()
