@@ -194,15 +194,21 @@ def test_cli_reconstruct_writes_outputs(run_cli, mug_views, example_root):
     assert missing.code == 3 and "views.json" in missing.err
 
 
-def test_native_resolution_crops_of_different_sizes(run_cli, mug_views):
+def test_native_resolution_crops_of_different_sizes(run_cli, mug_views, monkeypatch):
     """--resolution 0 trains on crops of their native, differing sizes; the sheet still builds."""
+    from pathlib import Path
     ws, doc = mug_views
+    sides = {load_view(Path(doc["dataset"]), r, 0, 0.15).image.shape[0] for r in doc["selected"]}
+    assert len(sides) > 1
+    monkeypatch.setenv("SGPOSE_RECONSTRUCT_MIN_RESOLUTION", "0")   # no upsampling floor
     res = run_cli("-w", ws, "reconstruct", "--obj", "mug", "--iterations", "20", "--resolution",
                   "0", "--force", "--json")
     assert res.code == 0, res.err
     from sgpose_cli.bop.io import read_image
     sheet = read_image(ws / "splats/obj_000001/views.png")
     assert sheet.shape[1] == 4 * 128 and sheet.shape[0] == 5 * 128
+    cfg = (ws / "splats/obj_000001/config.toml").read_text()
+    assert "min_resolution = 0" in cfg
 
 
 def _frontal_pair(depths=(0.5, 0.52)):
