@@ -119,9 +119,21 @@ def test_config_precedence_cli_env_toml_defaults(tmp_path, monkeypatch):
     from sgpose_cli.errors import InvalidInputError
     with pytest.raises(InvalidInputError, match="bogus"):
         resolve("select-views", _Cfg(), {}, ws)
+    (ws / "sgpose.toml").write_text('[select-views]\nn = "many"\n')
+    with pytest.raises(InvalidInputError, match=r"select-views\.n.*expected int, got 'many'"):
+        resolve("select-views", _Cfg(), {}, ws)
+    (ws / "sgpose.toml").write_text('[select-views]\nmin_visib = 1\nflag = 1\n')
+    with pytest.raises(InvalidInputError, match=r"select-views\.flag"):
+        resolve("select-views", _Cfg(), {}, ws)
+    (ws / "sgpose.toml").write_text('[select-views]\nmin_visib = 1\n')   # an int is a float
+    c = resolve("select-views", _Cfg(), {}, ws)
+    assert c.min_visib == 0.5 and isinstance(c.min_visib, float)   # the environment still wins
+    monkeypatch.delenv("SGPOSE_SELECT_VIEWS_MIN_VISIB")
+    c = resolve("select-views", _Cfg(), {}, ws)
+    assert c.min_visib == 1.0 and isinstance(c.min_visib, float)
 
 
-def test_templates_match_code_defaults():
+def test_templates_match_code_defaults(tmp_path):
     """templates/*.toml document exactly the defaults the code uses."""
     import dataclasses
     import tomllib
@@ -139,3 +151,11 @@ def test_templates_match_code_defaults():
         want = {k: list(v) if isinstance(v, tuple) else v
                 for k, v in dataclasses.asdict(cfg).items()}
         assert data == want, step
+    # and each template, copied into a workspace, passes the type checks of resolve()
+    for step, cfg in [("select-views", SelectViewsConfig()), ("masks", MasksConfig()),
+                      ("make-example", ExampleConfig()), ("reconstruct", preset("cpu"))]:
+        ws = tmp_path / step
+        ws.mkdir()
+        (ws / "sgpose.toml").write_text((root / f"{step}.toml").read_text())
+        got = dataclasses.asdict(resolve(step, cfg, {}, ws))
+        assert got == dataclasses.asdict(cfg), step

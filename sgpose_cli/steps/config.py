@@ -57,6 +57,19 @@ def _coerce(value: str, like: Any, origin: str) -> Any:
     return value
 
 
+def _fits(value: Any, like: Any) -> bool:
+    """Whether a TOML value has the type of the default (an int is a valid float)."""
+    if like is None:
+        return True
+    if isinstance(like, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(like, bool)
+    if isinstance(like, float):
+        return isinstance(value, (int, float))
+    if isinstance(like, (list, tuple)):
+        return isinstance(value, list)
+    return isinstance(value, type(like))
+
+
 def resolve(step: str, defaults: Any, cli_values: dict[str, Any], workspace: Path) -> Any:
     """A copy of the `defaults` dataclass with toml, environment and CLI values applied."""
     values = dataclasses.asdict(defaults)
@@ -67,11 +80,17 @@ def resolve(step: str, defaults: Any, cli_values: dict[str, Any], workspace: Pat
         if key not in fields:
             raise InvalidInputError(Path(workspace) / "sgpose.toml", "unknown option",
                                     key=f"{step}.{k}")
-        values[key] = v
+        like = values[key]
+        if not _fits(v, like):
+            raise InvalidInputError(Path(workspace) / "sgpose.toml",
+                                    f"expected {type(like).__name__}, got {v!r}",
+                                    key=f"{step}.{k}")
+        values[key] = (float(v) if isinstance(like, float) else
+                       tuple(v) if isinstance(like, tuple) else v)
     for key in fields:
         name = env_name(step, key)
         if name in os.environ:
-            values[key] = _coerce(os.environ[name], values[key], name)
+            values[key] = _coerce(os.environ[name], getattr(defaults, key), name)
     for key, v in cli_values.items():
         if key in fields:
             values[key] = v
