@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -24,23 +25,28 @@ from pathlib import Path
 from _common import LMO, REPO
 
 OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
-ABLATIONS = [("full", []), ("no warp", ["--no-warp"]), ("no prune", ["--no-prune"]),
-             ("no geo", ["--no-geo"]), ("init sfm", ["--init", "sfm"])]
+# (label, CLI flags, environment overrides of sgpose.toml keys)
+PAPER_WARP_AT = {"SGPOSE_RECONSTRUCT_WARP_AT": str(4999 / 30000)}
+ABLATIONS = [("no warp", ["--no-warp"], {}), ("warp at 4999/30k", [], PAPER_WARP_AT),
+             ("no prune", ["--no-prune"], {}), ("no geo", ["--no-geo"], {}),
+             ("init sfm", ["--init", "sfm"], {})]
 
 
-def sg(ws: Path, *args: str) -> subprocess.CompletedProcess:
+def sg(ws: Path, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     exe = [sys.executable, "-m", "sgpose_cli.cli.main", "-q", "-w", str(ws)]
-    return subprocess.run(exe + list(args), capture_output=True, text=True, cwd=REPO)
+    return subprocess.run(exe + list(args), capture_output=True, text=True, cwd=REPO,
+                          env={**os.environ, **(env or {})})
 
 
-def run_recon(ws: Path, name: str, obj: int, extra: list[str], iters: int | None) -> dict:
+def run_recon(ws: Path, name: str, obj: int, extra: list[str], iters: int | None,
+              env: dict | None = None) -> dict:
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.time()
     args = ["reconstruct", "--obj", str(obj), "--force", "--json", "--eval-model",
             str(LMO / "models" / f"obj_{obj:06d}.ply"), *extra]
     if iters:
         args += ["--iterations", str(iters)]
-    p = sg(ws, *args)
+    p = sg(ws, *args, env=env)
     wall = (time.time() - t0) / 60
     rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     if p.returncode != 0:
@@ -102,8 +108,9 @@ def main() -> None:
     if a.no_ablations:
         return
     print(f"ablations on {a.ablate}:")
-    for label, extra in ABLATIONS[1:]:
-        print(row(label, run_recon(ws, label, OBJS[a.ablate], extra, a.iterations)), flush=True)
+    for label, extra, env in ABLATIONS:
+        print(row(label, run_recon(ws, label, OBJS[a.ablate], extra, a.iterations, env)),
+              flush=True)
 
 
 if __name__ == "__main__":

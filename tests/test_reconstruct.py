@@ -107,7 +107,7 @@ def test_zero_perturbation_warp_reproduces_the_image():
 def test_schedule_switches_terms_at_fractions(mug_views):
     ws, doc = mug_views
     cfg = ReconConfig(iterations=300, resolution=32, checkpoint_every=10 ** 6, log_every=1,
-                      densify_every=50)
+                      densify_every=50, warp_at=4999 / 30000, warp_until=0.8)
     tr = Trainer(_views(doc, res=32), cfg)
     tr.train()
     first = {k: min(r["it"] for r in tr.log if k in r) for k in ("geo", "normal")}
@@ -116,10 +116,49 @@ def test_schedule_switches_terms_at_fractions(mug_views):
     warp = [e for e in tr.events if e["event"] == "warp"]
     assert [e["it"] for e in warp] == [cfg.at(4999 / 30000)] == [50]
     assert warp[0]["views"] > 0
-    assert not any(r["warp"] for r in tr.log if r["it"] <= 50)
-    assert any(r["warp"] for r in tr.log)
+    assert not any(r["warp"] for r in tr.log if r["it"] <= 50 or r["it"] > 240)
+    share = np.mean([r["warp"] for r in tr.log if 50 < r["it"] <= 240])
+    assert 0.25 < share < 0.55   # warp_share 0.4 of the iterations in the warp span
     prunes = [e["it"] for e in tr.events if e["event"] == "floater_prune"]
     assert prunes == [cfg.at(f) for f in cfg.prune_at]
+
+
+def test_warp_views_can_stay_out_of_densification(mug_views, monkeypatch):
+    """warp_densify = false: only the given views add to the densification statistics."""
+    from sgpose_cli.recon.model import Surfels
+    ws, doc = mug_views
+    cfg = ReconConfig(iterations=120, resolution=32, checkpoint_every=10 ** 6, log_every=1,
+                      densify_every=50, warp_at=0.25, warp_densify=False, prune=False)
+    calls = []
+    orig = Surfels.add_stats
+    monkeypatch.setattr(Surfels, "add_stats", lambda self, *a: (calls.append(1), orig(self, *a)))
+    tr = Trainer(_views(doc, res=32), cfg)
+    tr.train()
+    n_warp = sum(r["warp"] for r in tr.log)
+    assert n_warp > 10 and len(calls) == 120 - n_warp
+
+
+def test_warp_depth_tolerance_drops_unsure_pixels(mug_views, monkeypatch):
+    """warp_depth_tol keeps only pixels whose alpha and peak depths agree: a tighter tolerance
+    hands a strict subset of the rendered-depth pixels to the warp, which still makes views."""
+    import sgpose_cli.recon.trainer as trainer_mod
+    ws, doc = mug_views
+    orig = trainer_mod.synthetic_views
+    seen: dict[float, list] = {}
+    for tol in (0.0, 0.02):
+        seen[tol] = []
+        monkeypatch.setattr(trainer_mod, "synthetic_views",
+                            lambda v, depth, *a, _s=seen[tol]: (_s.append(depth > 0),
+                                                                orig(v, depth, *a))[1])
+        cfg = ReconConfig(iterations=60, resolution=32, checkpoint_every=10 ** 6,
+                          warp_at=1.0, warp_depth_tol=tol, prune=False)
+        tr = Trainer(_views(doc, res=32), cfg)
+        tr.train()
+        seen[tol].append(len(tr.warp_views))
+    full, tight = seen[0.0], seen[0.02]
+    assert all(not (b & ~a).any() for a, b in zip(full[:-1], tight[:-1]))   # subsets
+    assert 0 < sum(b.sum() for b in tight[:-1]) < sum(a.sum() for a in full[:-1])
+    assert full[-1] > 0 and tight[-1] > 0
 
 
 def test_tiny_fit_raises_heldout_psnr_and_accuracy(mug_views, example_root):
@@ -265,3 +304,28 @@ def test_surface_points_lie_on_the_rendered_plane():
     P = surface_points(tr, tr.views[:1])
     assert len(P) > 50
     assert np.abs(P[:, 2] - 500.0).max() < 1e-2
+
+
+def test_depth_error_report_against_a_shifted_reference(mug_views, tmp_path):
+    """Reference = rendered median depth + 2 mm: signed median -2 mm, all within 3 mm, none
+    within 1 mm; pixels without a reference are left out; the sheet is a readable PNG."""
+    from sgpose_cli.recon.report import depth_error_report
+    from sgpose_cli.recon.trainer import render
+    ws, doc = mug_views
+    views = _views(doc, res=32)[:3]
+    tr = Trainer(views, ReconConfig(iterations=10, resolution=32))
+    refs, n = [], 0
+    for v in views:
+        with torch.no_grad():
+            out = render(tr.model, v, 0)
+        d = out["depth_median"].numpy() * 1000.0
+        g = np.where(d > 0, d + 2.0, 0.0)
+        g[: g.shape[0] // 2] = 0.0          # no reference in the top half
+        refs.append(g)
+        n += int(((out["alpha"].numpy() > 0.5) & v.mask & (g > 0)).sum())
+    s = depth_error_report(tr, views, refs, tmp_path / "e.png")
+    assert s["pixels"] == n > 0
+    assert abs(s["median_signed_mm"] + 2.0) < 1e-3 and abs(s["median_abs_mm"] - 2.0) < 1e-3
+    assert s["within_1mm"] == 0.0 and s["within_3mm"] == 1.0
+    img = io.read_image(tmp_path / "e.png")
+    assert img.shape == (3 * 128, 2 * 128, 3)

@@ -53,9 +53,13 @@ class ReconConfig:
     normal_from: float = 7000 / FULL
     # synthetic view warping
     warp: bool = True
-    warp_at: float = 4999 / FULL
+    warp_at: float = 0.5           # paper 4999 / FULL (gpu preset); 3k its: see preset()
     warp_per_view: int = 2
     warp_share: float = 0.4
+    warp_until: float = 1.0        # warp views are drawn up to this fraction (1.0 = to the end)
+    warp_densify: bool = True      # warp renders add to the densification statistics
+    warp_depth_tol: float = 0.0    # > 0: warp only pixels whose alpha and peak depths agree
+    #                                within this share of the object's size (0 = all pixels)
     warp_rot_std_deg: float = 15.0
     warp_rot_max_deg: float = 45.0
     warp_t_std_m: tuple = (0.01, 0.01, 0.05)
@@ -98,9 +102,11 @@ def preset(name: str) -> ReconConfig:
     The cpu preset departs from 2DGS where a 3k-iteration sparse-view run measured better on
     LM-O (docs/reconstruct.md, "CPU preset"): a 16x lower xyz learning rate (centres that
     drift fit the 10 images off the surface), no opacity resets (a reset every 300 iterations
-    leaves too few steps to recover), no size pruning that 2DGS ties to the first reset, and
-    small crops upsampled to 256 px (the filter and densify threshold are in pixels). The gpu
-    preset keeps the 2DGS / paper values.
+    leaves too few steps to recover), no size pruning that 2DGS ties to the first reset,
+    small crops upsampled to 256 px (the filter and densify threshold are in pixels), and
+    synthetic views warped at half the run, once densification has ended (at 4999 / 30000 a
+    3k run warps the depth of iteration 500, and the warp renders then drive densification).
+    The gpu preset keeps the 2DGS / paper values.
     """
     if name == "cpu":
         return ReconConfig()
@@ -108,5 +114,6 @@ def preset(name: str) -> ReconConfig:
         return ReconConfig(preset="gpu", iterations=30000, resolution=0, min_resolution=0,
                            sh_degree=3,
                            checkpoint_every=2000, lr_means=1.6e-4, lr_means_final=1.6e-6,
-                           opacity_reset_every=3000 / FULL, big_prune_from=3000 / FULL)
+                           opacity_reset_every=3000 / FULL, big_prune_from=3000 / FULL,
+                           warp_at=4999 / FULL)
     raise ValueError(f"unknown preset {name!r} (cpu or gpu)")

@@ -113,3 +113,50 @@ def views_sheet(tr: Trainer, views: list[View], path: Path, n: int = 5, tile: in
             row = cv2.resize(row, (4 * tile, tile), interpolation=cv2.INTER_AREA)
         rows.append(row)
     write_image(path, np.concatenate(rows, 0))
+
+
+def _diverging(e: np.ndarray, valid: np.ndarray, span: float) -> np.ndarray:
+    """Blue (negative) - white - red (positive) colours of e / span, black where not valid."""
+    t = np.clip(np.nan_to_num(e) / span, -1.0, 1.0)[..., None]
+    white = np.ones(3)
+    rgb = np.where(t > 0, white + t * (np.array([0.8, 0.0, 0.0]) - white),
+                   white - t * (np.array([0.0, 0.2, 0.9]) - white))
+    rgb[~valid] = 0.0
+    return (rgb * 255).astype(np.uint8)
+
+
+@torch.no_grad()
+def depth_error_report(tr: Trainer, views: list[View], gt_depths: list[np.ndarray],
+                       path: Path | None = None, n: int = 5, tile: int = 128,
+                       span_mm: float = 10.0) -> dict[str, float]:
+    """Rendered median depth minus a reference depth (mm) over the given views' pixels with
+    alpha > 0.5 inside the mask where the reference exists: signed median, median |error|,
+    shares within 1 / 3 / 5 mm; the sheet (given view | error, blue = rendered surface in
+    front, red = behind, saturating at span_mm) goes to `path`. The reference depth (mm) comes
+    from the caller (the GT mesh when scoring), so this module never reads a mesh."""
+    import cv2
+
+    from sgpose_cli.bop.io import write_image
+
+    errs, rows = [], []
+    for i, (v, g) in enumerate(zip(views, gt_depths)):
+        out = render(tr.model, v, tr.degree(tr.it))
+        d = out["depth_median"].numpy() * 1000.0
+        ok = (out["alpha"].numpy() > 0.5) & v.mask & (g > 0) & (d > 0)
+        e = np.where(ok, d - g, 0.0)
+        errs.append(e[ok])
+        if path is not None and i < n:
+            row = np.concatenate([(v.image * 255).astype(np.uint8), _diverging(e, ok, span_mm)],
+                                 1)
+            if row.shape[0] != tile:
+                row = cv2.resize(row, (2 * tile, tile), interpolation=cv2.INTER_AREA)
+            rows.append(row)
+    if path is not None and rows:
+        write_image(path, np.concatenate(rows, 0))
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    if not len(e):
+        return {}
+    a = np.abs(e)
+    return {"pixels": int(len(e)), "median_signed_mm": float(np.median(e)),
+            "median_abs_mm": float(np.median(a)), **{f"within_{k}mm": float(np.mean(a < k))
+                                                     for k in (1, 3, 5)}}

@@ -13,7 +13,8 @@ import torch
 
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import load_view
-from sgpose_cli.recon.report import heldout_scores, surface_points, train_curve, views_sheet
+from sgpose_cli.recon.report import (depth_error_report, heldout_scores, surface_points,
+                                     train_curve, views_sheet)
 from sgpose_cli.recon.trainer import Trainer
 from sgpose_cli.splat.ply import write_splat_ply
 from sgpose_cli.steps.atomic import atomic_write_text
@@ -68,6 +69,11 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig, eval_model: Path | N
         keep = splat.opacities >= 0.5
         metrics["pointcloud"] = point_cloud_scores(splat.means[keep], gt.pts, gt.faces)
         metrics["surface"] = point_cloud_scores(surface_points(tr, views), gt.pts, gt.faces)
+        from sgpose_cli.meshrender.render import render_meshes
+        gt_depths = [render_meshes([gt], [(v.R, v.t * 1000.0)], v.K, v.mask.shape[1],
+                                   v.mask.shape[0], maps=("depth",))["depth"] for v in views]
+        metrics["depth_vs_gt"] = depth_error_report(tr, views, gt_depths,
+                                                    out_dir / "depth_error.png")
         metrics["eval_model"] = str(eval_model)
     atomic_write_text(out_dir / "config.toml", to_toml("reconstruct", dataclasses.asdict(cfg)))
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=1, default=float))

@@ -118,7 +118,8 @@ class Trainer:
         cfg, m = self.cfg, self.model
         rng = np.random.default_rng([cfg.seed, it])
         m.set_means_lr(it)
-        use_warp = bool(self.warp_views) and rng.random() < cfg.warp_share
+        use_warp = (bool(self.warp_views) and it <= cfg.at(cfg.warp_until)
+                    and rng.random() < cfg.warp_share)
         view = (self.warp_views[rng.integers(len(self.warp_views))] if use_warp
                 else self.views[rng.integers(len(self.views))])
         md = torch.zeros(len(m), 2, requires_grad=True)
@@ -144,7 +145,8 @@ class Trainer:
         m.opt.zero_grad(set_to_none=True)
         loss.backward()
         h, w = view.mask.shape
-        m.add_stats(md.grad, out["radii"], w, h)
+        if not use_warp or cfg.warp_densify:
+            m.add_stats(md.grad, out["radii"], w, h)
         m.opt.step()
         rec = {"it": it, "loss": float(loss.detach()), "warp": use_warp, "surfels": len(m), **terms}
         if not use_warp:
@@ -186,6 +188,9 @@ class Trainer:
             out = render(self.model, v, self.degree(it))
             a = out["alpha"].numpy()
             depth = np.where(a > 0.5, out["depth_alpha"].numpy() / np.maximum(a, 1e-6), 0.0)
+            if cfg.warp_depth_tol > 0:   # where the two depths disagree the surface is unsure
+                far = np.abs(depth - out["depth_peak"].numpy()) > cfg.warp_depth_tol * self.size
+                depth[far] = 0.0
             self.warp_views += synthetic_views(v, depth, a, cfg.warp_per_view, rng,
                                                cfg.warp_rot_std_deg, cfg.warp_rot_max_deg,
                                                cfg.warp_t_std_m)

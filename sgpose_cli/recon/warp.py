@@ -57,7 +57,9 @@ def synthetic_views(view: View, depth: np.ndarray, alpha: np.ndarray, n: int,
                     t_std: tuple, tries: int = 50) -> list[View]:
     """`n` warped views of a given view from its rendered depth (pixels with alpha > 0.5)."""
     src = view.mask & (alpha > 0.5) & (depth > 0)
-    out = []
+    out: list[View] = []
+    if src.sum() < 16:   # nothing trustworthy to warp
+        return out
     h, w = depth.shape
     mx, my = min(16, w / 4), min(16, h / 4)   # DeepIM keeps the centre 16 px inside the image
     for _ in range(tries):
