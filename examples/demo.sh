@@ -47,6 +47,6 @@ echo
 echo "outputs:"
 echo "  dataset          $DS"
 echo "  views            $WS/views/obj_00000{1,2}/views.json (+ views.png)"
-echo "  object Gaussian  $WS/splats/obj_000001/{point_cloud.ply,metrics.json,train_curve.png,views.png}"
+echo "  object Gaussian  $WS/splats/obj_000001/{point_cloud.ply,metrics.json,train_curve.png,views.png,depth_error.png}"
 echo "  render-view      $WS/render_view.{npz,png}"
 echo "  eval report      $WS/eval/gtshift_example-test/{summary.json,errors.csv,recall_curves.png}"
