@@ -117,7 +117,7 @@ def views_sheet(tr: Trainer, views: list[View], path: Path, n: int = 5, tile: in
 
 def _diverging(e: np.ndarray, valid: np.ndarray, span: float) -> np.ndarray:
     """Blue (negative) - white - red (positive) colours of e / span, black where not valid."""
-    t = np.clip(np.nan_to_num(e) / span, -1.0, 1.0)[..., None]
+    t = np.clip(e / span, -1.0, 1.0)[..., None]
     white = np.ones(3)
     rgb = np.where(t > 0, white + t * (np.array([0.8, 0.0, 0.0]) - white),
                    white - t * (np.array([0.0, 0.2, 0.9]) - white))
