@@ -84,6 +84,17 @@ def train_curve(tr: Trainer, path: Path) -> None:
     plt.close(fig)
 
 
+def _sheet_row(panels: list[np.ndarray], tile: int) -> np.ndarray:
+    """Square crop panels side by side, resized to `tile` px high (native-resolution crops
+    differ in size, a sheet needs one row height)."""
+    import cv2
+
+    row = np.concatenate(panels, 1)
+    if row.shape[0] != tile:
+        row = cv2.resize(row, (len(panels) * tile, tile), interpolation=cv2.INTER_AREA)
+    return row
+
+
 @torch.no_grad()
 def views_sheet(tr: Trainer, views: list[View], path: Path, n: int = 5, tile: int = 128
                 ) -> None:
@@ -108,10 +119,7 @@ def views_sheet(tr: Trainer, views: list[View], path: Path, n: int = 5, tile: in
         nr = nr / np.maximum(np.linalg.norm(nr, axis=-1, keepdims=True), 1e-9)
         nc = ((0.5 - 0.5 * nr) * 255).astype(np.uint8)
         nc[~m] = 0
-        row = np.concatenate([gt, rgb, dc, nc], 1)
-        if row.shape[0] != tile:   # native-resolution crops differ in size: one row height
-            row = cv2.resize(row, (4 * tile, tile), interpolation=cv2.INTER_AREA)
-        rows.append(row)
+        rows.append(_sheet_row([gt, rgb, dc, nc], tile))
     write_image(path, np.concatenate(rows, 0))
 
 
@@ -134,8 +142,6 @@ def depth_error_report(tr: Trainer, views: list[View], gt_depths: list[np.ndarra
     shares within 1 / 3 / 5 mm; the sheet (given view | error, blue = rendered surface in
     front, red = behind, saturating at span_mm) goes to `path`. The reference depth (mm) comes
     from the caller (the GT mesh when scoring), so this module never reads a mesh."""
-    import cv2
-
     from sgpose_cli.bop.io import write_image
 
     errs, rows = [], []
@@ -146,11 +152,8 @@ def depth_error_report(tr: Trainer, views: list[View], gt_depths: list[np.ndarra
         e = np.where(ok, d - g, 0.0)
         errs.append(e[ok])
         if path is not None and i < n:
-            row = np.concatenate([(v.image * 255).astype(np.uint8), _diverging(e, ok, span_mm)],
-                                 1)
-            if row.shape[0] != tile:
-                row = cv2.resize(row, (2 * tile, tile), interpolation=cv2.INTER_AREA)
-            rows.append(row)
+            rows.append(_sheet_row([(v.image * 255).astype(np.uint8),
+                                    _diverging(e, ok, span_mm)], tile))
     if path is not None and rows:
         write_image(path, np.concatenate(rows, 0))
     e = np.concatenate(errs) if errs else np.zeros(0)
