@@ -329,3 +329,42 @@ def test_depth_error_report_against_a_shifted_reference(mug_views, tmp_path):
     assert s["within_1mm"] == 0.0 and s["within_3mm"] == 1.0
     img = io.read_image(tmp_path / "e.png")
     assert img.shape == (3 * 128, 2 * 128, 3)
+
+
+def test_config_that_would_switch_warping_off_is_refused(run_cli, mug_views, monkeypatch):
+    """warp_until before warp_at would silently draw no synthetic view: exit 3, key named."""
+    ws, _ = mug_views
+    out = ws / "splats/obj_000001"
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} if out.is_dir() else {}
+    (ws / "sgpose.toml").write_text("[reconstruct]\nwarp_at = 0.5\nwarp_until = 0.2\n")
+    res = run_cli("-w", ws, "reconstruct", "--obj", "mug", "--iterations", "20")
+    assert res.code == 3
+    assert "sgpose.toml" in res.err and "reconstruct.warp_until" in res.err
+    assert "Traceback" not in res.err
+    (ws / "sgpose.toml").unlink()
+    monkeypatch.setenv("SGPOSE_RECONSTRUCT_GEO_FROM", "1.5")
+    res = run_cli("-w", ws, "reconstruct", "--obj", "mug", "--iterations", "20")
+    assert res.code == 3 and "SGPOSE_RECONSTRUCT_GEO_FROM" in res.err
+    after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} if out.is_dir() else {}
+    assert after == before                    # nothing already written is touched
+    assert ReconConfig(warp=False, warp_until=0.1).problems() == []
+
+
+def test_size_split_halves_wide_surfels_without_gradient():
+    """split_size_frac: surfels wider than the cut split into two children (sigma / 1.6) even
+    with no screen-space gradient; narrow ones are left alone."""
+    from sgpose_cli.recon.model import Surfels
+    cfg = ReconConfig(split_size_frac=0.01, prune_opacity=0.0)
+    n = 300
+    sig = torch.where(torch.arange(n) < 100, 0.02, 0.002)     # box diagonal 1 m: cut 0.01
+    params = {"means": torch.zeros(n, 3), "quats": torch.tensor([[1.0, 0, 0, 0]] * n),
+              "log_scales": torch.log(sig)[:, None].repeat(1, 2),
+              "logit_opacity": torch.full((n,), 2.0), "sh0": torch.zeros(n, 1, 3),
+              "shN": torch.zeros(n, 3, 3)}
+    m = Surfels(params, cfg, extent=1.0)
+    ev = m.densify_and_prune(1.0, 10, torch.Generator().manual_seed(0), 64)
+    assert ev["split"] == 100 and ev["cloned"] == 0
+    assert len(m) == 200 + 2 * 100
+    s = m.scales.max(1).values
+    assert torch.allclose(torch.sort(s).values[-200:], torch.full((200,), 0.02 / 1.6))
+    assert int((s < 0.003).sum()) == 200

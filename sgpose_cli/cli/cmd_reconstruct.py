@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import click
 
 from sgpose_cli.cli.common import (AppContext, explicit_values, make_progress, report,
                                    step_options)
+from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.steps.engine import StepEngine, Unit
 
 
@@ -42,7 +44,7 @@ def reconstruct_cmd(ctx: click.Context, objs, views_file, preset, iterations, re
     from sgpose_cli.bop.names import resolve_obj
     from sgpose_cli.recon.config import preset as make_preset
     from sgpose_cli.recon.run import reconstruct
-    from sgpose_cli.steps.config import resolve, save_run_config
+    from sgpose_cli.steps.config import env_name, resolve, save_run_config
     from sgpose_cli.views.views_file import load_views, views_path, workspace_obj_names
 
     app: AppContext = ctx.obj
@@ -54,6 +56,13 @@ def reconstruct_cmd(ctx: click.Context, objs, views_file, preset, iterations, re
         if given.get(f"no_{flag}"):
             cli[flag] = False
     cfg = resolve("reconstruct", make_preset(preset), cli, app.workspace)
+    for key, msg in cfg.problems()[:1]:   # name where the value came from
+        env = env_name("reconstruct", key)
+        if key in cli:
+            raise click.BadParameter(msg, param_hint=f"--{key}")
+        if env in os.environ:
+            raise InvalidInputError(None, msg, key=env)
+        raise InvalidInputError(app.workspace / "sgpose.toml", msg, key=f"reconstruct.{key}")
     try:
         names = workspace_obj_names(app.workspace)
         obj_ids = [resolve_obj(o, names) for o in objs]

@@ -69,6 +69,7 @@ class ReconConfig:
     densify_every: int = 100       # iterations (an interval that gathers statistics)
     densify_grad: float = 2e-4
     percent_dense: float = 0.01
+    split_size_frac: float = 0.0   # > 0: split any surfel with sigma above this x box diagonal
     prune_opacity: float = 0.05
     max_screen_frac: float = 0.15  # prune surfels wider (3-sigma radius) than this x crop size
     max_world_frac: float = 0.1
@@ -89,6 +90,22 @@ class ReconConfig:
     # bookkeeping
     checkpoint_every: int = 250
     log_every: int = 10
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, message) for values that would silently switch a part off or make no sense."""
+        out = []
+        if self.iterations < 1:
+            out.append(("iterations", f"must be at least 1, got {self.iterations}"))
+        for k in ("geo_from", "normal_from", "warp_at", "warp_until",
+                  "warp_share", "densify_from", "densify_until", "big_prune_from"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                out.append((k, f"is a fraction of the run, in [0, 1]; got {getattr(self, k)}"))
+        if any(not 0.0 <= f <= 1.0 for f in self.prune_at):
+            out.append(("prune_at", f"fractions of the run, in [0, 1]; got {self.prune_at}"))
+        if self.warp and self.warp_until < self.warp_at:
+            out.append(("warp_until", f"{self.warp_until} is before warp_at {self.warp_at}: no "
+                                      "synthetic view would be used (use --no-warp)"))
+        return out
 
     def at(self, frac: float) -> int:
         """The iteration of a milestone given as a fraction of the total."""

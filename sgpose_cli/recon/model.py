@@ -144,6 +144,14 @@ class Surfels:
             sel &= grads >= thr
         clone = sel & ~big
         split = sel & big
+        if cfg.split_size_frac > 0:   # also split every surfel wider than this, gradient or
+            # not: a finer rendered surface and more completeness (docs/reconstruct.md)
+            split |= self.scales.max(1).values > cfg.split_size_frac * size
+            clone &= ~split
+            extra = int(split.sum()) + int(clone.sum()) - room
+            if extra > 0:             # over the cap: the smallest of them wait
+                smax = torch.where(split, self.scales.max(1).values, torch.inf)
+                split[torch.topk(-smax, min(extra, int(split.sum()))).indices] = False
         n_clone, n_split = int(clone.sum()), int(split.sum())
         new = {k: self.p[k].detach()[clone] for k in NAMES}
         if n_split:
