@@ -6,6 +6,8 @@ Each reconstruction is a `sgpose reconstruct` subprocess (its own peak RSS); mas
 accuracy / completeness columns. Baseline bar (../shared/reference/lmo-baseline-fit.md, plain
 surfel fit on the driller, 8 min): acc 0.10 / 0.55 / 0.77 at 1 / 3 / 5 mm. The last three
 columns score the rendered surface (median-depth pixels of the given views, back-projected).
+The simple baseline measured in the same run is the visual hull of the same 10 masks (surface of
+2 mm voxels, scored like the surfel centres): what the silhouettes alone give, in seconds.
 Run: .venv/bin/python benchmarks/bench_reconstruct.py [--objects ape,driller] [--ablate cat]
      [--iterations N] [--no-ablations]
 """
@@ -59,13 +61,32 @@ def run_recon(ws: Path, name: str, obj: int, extra: list[str], iters: int | None
             "rss_gib": max(rss, before) / 2 ** 20}
 
 
+def hull_scores(ws: Path, obj: int) -> dict:
+    """acc@1/3/5 mm of the visual hull's boundary voxels (2 mm) of the object's views file."""
+    from sgpose_cli.bop.io import load_ply
+    from sgpose_cli.metrics.recon_metrics import point_cloud_scores
+    from sgpose_cli.recon.config import preset
+    from sgpose_cli.recon.data import load_view
+    from sgpose_cli.recon.init import visual_hull_surface
+
+    cfg = preset("cpu")
+    doc = json.loads((ws / "views" / f"obj_{obj:06d}" / "views.json").read_text())
+    views = [load_view(Path(doc["dataset"]), r, cfg.resolution, cfg.crop_pad, cfg.min_resolution)
+             for r in doc["selected"]]
+    gt = load_ply(LMO / "models" / f"obj_{obj:06d}.ply")
+    return point_cloud_scores(visual_hull_surface(views, 0.002) * 1000.0, gt.pts, gt.faces)
+
+
 def row(label: str, r: dict) -> str:
     if "error" in r:
         return f"{label:<22} failed: {r['error']}"
     return (f"{label:<22}{r['minutes']:>7.1f}{r['surfels']:>8}{r['acc@1mm']:>7.3f}"
             f"{r['acc@3mm']:>7.3f}{r['acc@5mm']:>7.3f}{r['comp@5mm']:>8.3f}"
             f"{r['median_mm']:>8.2f}{r['psnr']:>8.2f}{r['iou']:>7.3f}{r['rss_gib']:>7.2f}"
-            f"   {r['s_acc@1mm']:.3f} {r['s_acc@3mm']:.3f} {r['s_acc@5mm']:.3f}")
+            f"   {r['s_acc@1mm']:.3f} {r['s_acc@3mm']:.3f} {r['s_acc@5mm']:.3f}"
+            + ("" if "h_acc@1mm" not in r else
+               f"   {r['h_acc@1mm']:.3f} {r['h_acc@3mm']:.3f} {r['h_acc@5mm']:.3f}"
+               f"  x{r['acc@5mm'] / max(r['h_acc@5mm'], 1e-9):.2f}"))
 
 
 def main() -> None:
@@ -90,13 +111,16 @@ def main() -> None:
                "10", "--min-visib", "0.9")
         assert p.returncode == 0, p.stderr
     head = (f"{'run':<22}{'min':>7}{'surfels':>8}{'acc@1':>7}{'acc@3':>7}{'acc@5':>7}"
-            f"{'comp@5':>8}{'med mm':>8}{'PSNR':>8}{'IoU':>7}{'GiB':>7}   surface acc@1/3/5")
+            f"{'comp@5':>8}{'med mm':>8}{'PSNR':>8}{'IoU':>7}{'GiB':>7}   surface acc@1/3/5"
+            "   hull acc@1/3/5  acc@5 / hull")
     print(f"LM-O, 10 views per object, CPU preset"
           f"{'' if not a.iterations else f' ({a.iterations} iterations)'}; workspace {ws}")
     print(head)
     rows = []
     for n in names:
         r = run_recon(ws, n, OBJS[n], [], a.iterations)
+        if "error" not in r:
+            r.update({f"h_{k}": v for k, v in hull_scores(ws, OBJS[n]).items()})
         rows.append(r)
         print(row(n, r), flush=True)
     ok = [r for r in rows if "error" not in r]

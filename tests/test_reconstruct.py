@@ -368,3 +368,27 @@ def test_size_split_halves_wide_surfels_without_gradient():
     s = m.scales.max(1).values
     assert torch.allclose(torch.sort(s).values[-200:], torch.full((200,), 0.02 / 1.6))
     assert int((s < 0.003).sum()) == 200
+
+
+def test_visual_hull_surface_encloses_the_object_and_hugs_it(mug_views, example_root):
+    """The hull's boundary voxels: every GT surface point projects inside every mask (the hull
+    contains the object) and the boundary lies near the mug wherever silhouettes touch it."""
+    from scipy.spatial import cKDTree
+
+    from sgpose_cli.metrics.recon_metrics import surface_samples
+    from sgpose_cli.recon.init import inside_all_masks, visual_hull_surface
+    ws, doc = mug_views
+    views = _views(doc, res=96)
+    gt = io.load_ply(example_root / "models/obj_000001.ply")
+    S = surface_samples(gt.pts, gt.faces)[::50] / 1000.0
+    # a surface point near a silhouette can round to a pixel just outside the mask: allow 1 px
+    from dataclasses import replace
+
+    from scipy.ndimage import binary_dilation
+    grown = [replace(v, full_mask=binary_dilation(v.full_mask)) for v in views]
+    assert inside_all_masks(grown, S).mean() > 0.995
+    P = visual_hull_surface(views, step=0.003)
+    d, _ = cKDTree(S).query(P)
+    assert len(P) > 500
+    assert np.median(d) < 0.004                 # (measured 2 mm at 3 mm voxels)
+    assert inside_all_masks(views, P).all()

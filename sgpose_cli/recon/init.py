@@ -30,6 +30,22 @@ def ray_centre(views: list[View]) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
+def inside_all_masks(views: list[View], pts: np.ndarray) -> np.ndarray:
+    """(N,) whether each point (object frame, m) projects inside every view's full mask."""
+    keep = np.ones(len(pts), bool)
+    for v in views:
+        m = v.full_mask if v.full_mask is not None else v.mask
+        pc = pts @ v.R.T + v.t
+        uv = pc @ v.K.T
+        u = np.round(uv[:, 0] / uv[:, 2]).astype(int)
+        w = np.round(uv[:, 1] / uv[:, 2]).astype(int)
+        inside = (u >= 0) & (w >= 0) & (u < m.shape[1]) & (w < m.shape[0]) & (pc[:, 2] > 0)
+        hit = np.zeros(len(pts), bool)
+        hit[inside] = m[w[inside], u[inside]]
+        keep &= hit
+    return keep
+
+
 def carve_box(views: list[View], grid: int = 64, margin: float = 0.10
               ) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) corners (m, object frame) of the carved visual hull's box, enlarged by margin."""
@@ -42,17 +58,7 @@ def carve_box(views: list[View], grid: int = 64, margin: float = 0.10
         half = max(half, 1.5 * 0.5 * np.hypot(np.ptp(xs) + 1, np.ptp(ys) + 1) * z / v.K[0, 0])
     ax = np.linspace(-half, half, grid)
     pts = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3) + c
-    keep = np.ones(len(pts), bool)
-    for v in views:
-        m = v.full_mask if v.full_mask is not None else v.mask
-        pc = pts @ v.R.T + v.t
-        uv = pc @ v.K.T
-        u = np.round(uv[:, 0] / uv[:, 2]).astype(int)
-        w = np.round(uv[:, 1] / uv[:, 2]).astype(int)
-        inside = (u >= 0) & (w >= 0) & (u < m.shape[1]) & (w < m.shape[0]) & (pc[:, 2] > 0)
-        hit = np.zeros(len(pts), bool)
-        hit[inside] = m[w[inside], u[inside]]
-        keep &= hit
+    keep = inside_all_masks(views, pts)
     if not keep.any():
         raise RuntimeError("carving removed every voxel: the masks and poses disagree")
     step = ax[1] - ax[0]
@@ -60,6 +66,18 @@ def carve_box(views: list[View], grid: int = 64, margin: float = 0.10
     hi = pts[keep].max(0) + step / 2
     grow = margin * (hi - lo) / 2
     return lo - grow, hi + grow
+
+
+def visual_hull_surface(views: list[View], step: float = 0.002) -> np.ndarray:
+    """(N,3) centres (m) of the boundary voxels of the views' visual hull on a `step` grid: the
+    geometry the silhouettes alone give, a baseline for reconstruction accuracy."""
+    from scipy.ndimage import binary_erosion
+
+    lo, hi = carve_box(views)      # its 10 % margin covers the coarse grid's rounding
+    axes = [np.arange(a + step / 2, b, step) for a, b in zip(lo, hi)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    solid = inside_all_masks(views, grid.reshape(-1, 3)).reshape(grid.shape[:3])
+    return grid[solid & ~binary_erosion(solid)]
 
 
 def cuboid_points(lo: np.ndarray, hi: np.ndarray, n: int, rng: np.random.Generator
