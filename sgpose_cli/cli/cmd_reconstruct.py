@@ -61,7 +61,7 @@ def reconstruct_cmd(ctx: click.Context, objs, views_file, preset, iterations, re
         if key in cli:
             raise click.BadParameter(msg, param_hint=f"--{key}")
         if env in os.environ:
-            raise InvalidInputError(None, msg, key=env)
+            raise InvalidInputError(None, f"{env}={os.environ[env]!r}: {msg}")
         raise InvalidInputError(app.workspace / "sgpose.toml", msg, key=f"reconstruct.{key}")
     try:
         names = workspace_obj_names(app.workspace)

@@ -99,9 +99,10 @@ class ReconConfig:
         for k in ("geo_from", "normal_from", "warp_at", "warp_until",
                   "warp_share", "densify_from", "densify_until", "big_prune_from"):
             if not 0.0 <= getattr(self, k) <= 1.0:
-                out.append((k, f"is a fraction of the run, in [0, 1]; got {getattr(self, k)}"))
+                out.append((k, f"must be a fraction of the run in [0, 1], got {getattr(self, k)}"))
         if any(not 0.0 <= f <= 1.0 for f in self.prune_at):
-            out.append(("prune_at", f"fractions of the run, in [0, 1]; got {self.prune_at}"))
+            out.append(("prune_at", f"must be fractions of the run in [0, 1], got "
+                                      f"{list(self.prune_at)}"))
         if self.warp and self.warp_until < self.warp_at:
             out.append(("warp_until", f"{self.warp_until} is before warp_at {self.warp_at}: no "
                                       "synthetic view would be used (use --no-warp)"))
