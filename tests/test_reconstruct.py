@@ -353,6 +353,8 @@ def test_config_that_would_switch_warping_off_is_refused(run_cli, mug_views, mon
 def test_size_split_halves_wide_surfels_without_gradient():
     """split_size_frac: surfels wider than the cut split into two children (sigma / 1.6) even
     with no screen-space gradient; narrow ones are left alone."""
+    from dataclasses import replace as dataclasses_replace
+
     from sgpose_cli.recon.model import Surfels
     cfg = ReconConfig(split_size_frac=0.01, prune_opacity=0.0)
     n = 300
@@ -368,6 +370,18 @@ def test_size_split_halves_wide_surfels_without_gradient():
     s = m.scales.max(1).values
     assert torch.allclose(torch.sort(s).values[-200:], torch.full((200,), 0.02 / 1.6))
     assert int((s < 0.003).sum()) == 200
+    # at the surfel cap only the widest split, the rest wait for room
+    capped = dataclasses_replace(cfg, max_surfels=n + 40)
+    w0 = torch.linspace(0.011, 0.03, n)                          # every one over the cut
+    params["log_scales"] = torch.log(w0)[:, None].repeat(1, 2)
+    m = Surfels(params, capped, extent=1.0)
+    ev = m.densify_and_prune(1.0, 10, torch.Generator().manual_seed(0), 64)
+    assert ev["split"] == 40 and len(m) == n + 40
+    w = m.scales.detach().max(1).values
+    assert w.max() < w0[n - 40]                                  # the 40 widest went
+    assert torch.allclose(torch.sort(w[:n - 40]).values, w0[:n - 40])   # the rest untouched
+    assert torch.allclose(torch.sort(w[n - 40:]).values,
+                          torch.sort(w0[n - 40:].repeat(2)).values / 1.6)
 
 
 def test_visual_hull_surface_encloses_the_object_and_hugs_it(mug_views, example_root):

@@ -136,7 +136,8 @@ class Surfels:
         """
         cfg = self.cfg
         grads = self.grad_acc / self.grad_cnt.clamp(min=1)
-        big = self.scales.max(1).values > cfg.percent_dense * size
+        width = self.scales.detach().max(1).values          # largest sigma of each surfel (m)
+        big = width > cfg.percent_dense * size
         room = max(0, cfg.max_surfels - len(self))
         sel = grads >= cfg.densify_grad
         if sel.sum() > room // 2:   # keep the strongest within the cap
@@ -146,12 +147,12 @@ class Surfels:
         split = sel & big
         if cfg.split_size_frac > 0:   # also split every surfel wider than this, gradient or
             # not: a finer rendered surface and more completeness (docs/reconstruct.md)
-            split |= self.scales.max(1).values > cfg.split_size_frac * size
+            split |= width > cfg.split_size_frac * size
             clone &= ~split
             extra = int(split.sum()) + int(clone.sum()) - room
-            if extra > 0:             # over the cap: the smallest of them wait
-                smax = torch.where(split, self.scales.max(1).values, torch.inf)
-                split[torch.topk(-smax, min(extra, int(split.sum()))).indices] = False
+            if extra > 0:             # over the cap: the narrowest of them wait
+                idx = torch.nonzero(split).squeeze(1)
+                split[idx[torch.argsort(width[idx])[:extra]]] = False
         n_clone, n_split = int(clone.sum()), int(split.sum())
         new = {k: self.p[k].detach()[clone] for k in NAMES}
         if n_split:
