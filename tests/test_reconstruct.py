@@ -406,3 +406,63 @@ def test_visual_hull_surface_encloses_the_object_and_hugs_it(mug_views, example_
     assert len(P) > 500
     assert np.median(d) < 0.004                 # (measured 2 mm at 3 mm voxels)
     assert inside_all_masks(views, P).all()
+
+
+def test_outside_masks_matches_brute_force_distance():
+    """A point is outside when its pixel lies more than the margin from every mask pixel (brute
+    force over the mask's pixels), behind the camera, or off the crop."""
+    from sgpose_cli.recon.prune import mask_distance, outside_masks
+    rng = np.random.default_rng(3)
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 31.5], [0, 0, 1]])
+    mask = np.zeros((64, 64), bool)
+    mask[20:44, 18:40] = True
+    mask[30:50, 36:52] = True
+    R, t = np.eye(3), np.array([0.0, 0.0, 1.0])
+    pts = np.c_[rng.uniform(-0.4, 0.4, (4000, 2)), rng.uniform(-0.2, 0.2, 4000)]
+    pts[:5, 2] = -1.5                                   # behind the camera
+    dist = mask_distance(mask)
+    got = outside_masks([dist], [K], [R], [t], pts, 1.5)
+    uv = (pts + t) @ K.T
+    u = np.round(uv[:, 0] / uv[:, 2]).astype(int)
+    v = np.round(uv[:, 1] / uv[:, 2]).astype(int)
+    ys, xs = np.nonzero(mask)
+    for i in range(len(pts)):
+        on = 0 <= u[i] < 64 and 0 <= v[i] < 64 and pts[i, 2] + t[2] > 0
+        d = np.sqrt(((xs - u[i]) ** 2 + (ys - v[i]) ** 2).min()) if on else np.inf
+        assert got[i] == (d > 1.5), (i, d)
+    assert got[:5].all() and 0.2 < got.mean() < 0.9
+    # A second view can only add outside points.
+    two = outside_masks([dist, dist], [K, K], [R, R], [t, t + [0.05, 0, 0]], pts, 1.5)
+    assert (two >= got).all() and two.sum() > got.sum()
+
+
+def test_hull_pruning_drops_centres_in_seen_free_space(mug_views):
+    """A surfel inside every mask stays; one moved off the object in one view goes; the end of
+    training logs the hull prune."""
+    from sgpose_cli.recon.init import ray_centre
+    from sgpose_cli.recon.model import Surfels
+    ws, doc = mug_views
+    views = _views(doc, res=32)
+    cfg = ReconConfig(iterations=40, resolution=32, checkpoint_every=10 ** 6, densify_every=50,
+                      warp=False, prune=False)
+    tr = Trainer(views, cfg)
+    c = ray_centre(views)
+    v0 = views[0]
+    off = v0.R.T @ np.array([0.5, 0.0, 0.0])            # 0.5 m sideways in view 0
+    params = {"means": torch.tensor(np.stack([c, c + off]), dtype=torch.float32),
+              "quats": torch.tensor([[1.0, 0, 0, 0]] * 2),
+              "log_scales": torch.log(torch.full((2, 2), 0.005)),
+              "logit_opacity": torch.full((2,), 2.0),
+              "sh0": torch.zeros(2, 1, 3), "shN": torch.zeros(2, 3, 3)}
+    tr.model = Surfels(params, cfg, extent=1.0)
+    assert tr.prune_outside_hull(min_keep=1) == 1
+    assert np.allclose(tr.model.p["means"].detach().numpy()[0], c, atol=1e-6)
+    import dataclasses
+    off_cfg = dataclasses.replace(cfg, hull_prune=False)
+    tr.cfg = off_cfg
+    tr.model = Surfels(params, off_cfg, extent=1.0)
+    assert tr.prune_outside_hull(min_keep=1) == 0 and len(tr.model) == 2
+    tr2 = Trainer(views, cfg)
+    tr2.train()
+    its = [e["it"] for e in tr2.events if e["event"] == "hull_prune"]
+    assert its == [cfg.iterations]

@@ -84,6 +84,11 @@ class ReconConfig:
     prune_power: float = -4.0
     prune_mode: str = "peak"       # peak: the max-weight surfel of each candidate pixel;
     #                                  front: SparseGS, every surfel from the first through the peak
+    # after training, hull pruning (not in the paper; docs/reconstruct.md): drop surfels whose
+    # centre projects more than this many px outside the full mask of a given view, i.e. into
+    # space that view sees empty
+    hull_prune: bool = True
+    hull_margin_px: float = 1.5
     # after training: drop surfels that no given view sees (blend weight summed over the view's
     # pixels below this, in px, in every view): hidden interior surfels change no render
     hidden_weight_px: float = 0.1

@@ -20,7 +20,8 @@ from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
 from sgpose_cli.recon.init import carve_box, cuboid_points
 from sgpose_cli.recon.model import MIN_KEEP, Surfels
-from sgpose_cli.recon.prune import floater_pixels, surfels_to_prune
+from sgpose_cli.recon.prune import (floater_pixels, mask_distance, outside_masks,
+                                    surfels_to_prune)
 from sgpose_cli.recon.warp import synthetic_views
 from sgpose_cli.splat.project import project
 from sgpose_cli.splat.rasterize import rasterize_surfels
@@ -68,6 +69,7 @@ class Trainer:
         self.events: list[dict] = []
         self.it = 0
         self.elapsed = 0.0
+        self._mask_dist: list[np.ndarray] | None = None   # per given view, for hull pruning
         self.lo, self.hi = carve_box(views, cfg.carve_grid, cfg.carve_margin)
         self.size = float(np.linalg.norm(self.hi - self.lo))      # object scale (m)
         self.extent = camera_extent(views)
@@ -221,6 +223,24 @@ class Trainer:
         return len(doomed)
 
     @torch.no_grad()
+    def prune_outside_hull(self, min_keep: int = MIN_KEEP) -> int:
+        """Remove the surfels whose centre projects more than cfg.hull_margin_px outside the
+        full mask of a given view (space that view sees empty)."""
+        if not self.cfg.hull_prune:
+            return 0
+        if self._mask_dist is None:   # the given views never change
+            self._mask_dist = [mask_distance(v.full_mask if v.full_mask is not None
+                                             else v.mask) for v in self.views]
+        vs = self.views
+        out = outside_masks(self._mask_dist, [v.K for v in vs], [v.R for v in vs],
+                            [v.t for v in vs], self.model.p["means"].detach().numpy(),
+                            self.cfg.hull_margin_px)
+        if int((~out).sum()) < min_keep:
+            return 0
+        self.model.keep(torch.as_tensor(~out))
+        return int(out.sum())
+
+    @torch.no_grad()
     def view_weights(self) -> torch.Tensor:
         """(N, V) blend weight of each surfel summed over each given view's pixels (px)."""
         m = self.model
@@ -264,6 +284,10 @@ class Trainer:
             if progress:
                 progress(rec)
             if it == cfg.iterations:
+                if cfg.hull_prune:
+                    n = self.prune_outside_hull()
+                    self.events.append({"it": it, "event": "hull_prune", "pruned": n,
+                                        "surfels": len(self.model)})
                 n = self.prune_hidden()
                 self.events.append({"it": it, "event": "hidden_prune", "pruned": n,
                                     "surfels": len(self.model)})
