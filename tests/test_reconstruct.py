@@ -411,7 +411,8 @@ def test_visual_hull_surface_encloses_the_object_and_hugs_it(mug_views, example_
 def test_outside_masks_matches_brute_force_distance():
     """A point is outside when its pixel lies more than the margin from every mask pixel (brute
     force over the mask's pixels), behind the camera, or off the crop."""
-    from sgpose_cli.recon.prune import mask_distance, outside_masks
+    from sgpose_cli.recon.data import View
+    from sgpose_cli.recon.init import inside_all_masks, outside_masks
     rng = np.random.default_rng(3)
     K = np.array([[100.0, 0, 31.5], [0, 100.0, 31.5], [0, 0, 1]])
     mask = np.zeros((64, 64), bool)
@@ -420,20 +421,25 @@ def test_outside_masks_matches_brute_force_distance():
     R, t = np.eye(3), np.array([0.0, 0.0, 1.0])
     pts = np.c_[rng.uniform(-0.4, 0.4, (4000, 2)), rng.uniform(-0.2, 0.2, 4000)]
     pts[:5, 2] = -1.5                                   # behind the camera
-    dist = mask_distance(mask)
-    got = outside_masks([dist], [K], [R], [t], pts, 1.5)
+    def view(t):
+        return View(0, np.zeros((64, 64, 3), np.float32), mask, np.zeros_like(mask), K, R, t)
+    got = outside_masks([view(t)], pts, 1.5)
     uv = (pts + t) @ K.T
     u = np.round(uv[:, 0] / uv[:, 2]).astype(int)
     v = np.round(uv[:, 1] / uv[:, 2]).astype(int)
     ys, xs = np.nonzero(mask)
+    hit = np.zeros(len(pts), bool)
     for i in range(len(pts)):
         on = 0 <= u[i] < 64 and 0 <= v[i] < 64 and pts[i, 2] + t[2] > 0
         d = np.sqrt(((xs - u[i]) ** 2 + (ys - v[i]) ** 2).min()) if on else np.inf
         assert got[i] == (d > 1.5), (i, d)
+        hit[i] = on and mask[v[i], u[i]]
     assert got[:5].all() and 0.2 < got.mean() < 0.9
     # A second view can only add outside points.
-    two = outside_masks([dist, dist], [K, K], [R, R], [t, t + [0.05, 0, 0]], pts, 1.5)
+    two = outside_masks([view(t), view(t + [0.05, 0, 0])], pts, 1.5)
     assert (two >= got).all() and two.sum() > got.sum()
+    # With no margin: inside exactly where the point's pixel is a mask pixel.
+    assert np.array_equal(inside_all_masks([view(t)], pts), hit) and 0.1 < hit.mean() < 0.8
 
 
 def test_hull_pruning_drops_centres_in_seen_free_space(mug_views):

@@ -5,6 +5,9 @@ does not say how it is sized (reconstruction-2dgs.md section 1). Here: the objec
 least-squares meeting point of the rays through the mask centroids; a cube of generous size
 around it is voxelised; voxels that project inside every view's (full) mask survive; the box of
 the survivors, enlarged by 10 %, is the cuboid.
+
+The same projection test serves hull pruning after training (`outside_masks` with a margin):
+a surfel centre outside a given view's mask lies in space that view sees empty.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ def ray_centre(views: list[View]) -> np.ndarray:
     A = np.zeros((3, 3))
     b = np.zeros(3)
     for v in views:
-        m = v.full_mask if v.full_mask is not None else v.mask
+        m = silhouette(v)
         ys, xs = np.nonzero(m)
         d = np.linalg.solve(v.K, np.array([xs.mean(), ys.mean(), 1.0]))
         d = v.R.T @ (d / np.linalg.norm(d))        # direction in the object frame
@@ -30,20 +33,48 @@ def ray_centre(views: list[View]) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
+def silhouette(v: View) -> np.ndarray:
+    """The view's full object mask (its visible mask where the dataset has no full one)."""
+    return v.full_mask if v.full_mask is not None else v.mask
+
+
+def mask_distance(mask: np.ndarray) -> np.ndarray:
+    """(h,w) distance (px) from each pixel centre to the nearest mask pixel; 0 inside."""
+    from scipy.ndimage import distance_transform_edt
+
+    return distance_transform_edt(~mask).astype(np.float32)
+
+
+def outside_masks(views: list[View], pts: np.ndarray, margin_px: float = 0.0,
+                  dists: list[np.ndarray] | None = None) -> np.ndarray:
+    """(N,) whether each point (object frame, m) projects more than `margin_px` outside the
+    silhouette of at least one view, off its crop or behind its camera (nearest pixel).
+
+    `dists` are the views' `mask_distance(silhouette(v))` maps, to reuse across calls. Assumes
+    the object lies inside each image: the crop's padding beyond the image counts as empty.
+    """
+    if dists is None:
+        dists = [mask_distance(silhouette(v)) for v in views]
+    out = np.zeros(len(pts), bool)
+    for v, dist in zip(views, dists):
+        h, w = dist.shape
+        pc = pts @ v.R.T + v.t
+        front = pc[:, 2] > 0
+        u = np.full(len(pts), -1, np.int64)
+        y = np.full(len(pts), -1, np.int64)
+        uv = pc[front] @ v.K.T
+        u[front] = np.round(uv[:, 0] / uv[:, 2])
+        y[front] = np.round(uv[:, 1] / uv[:, 2])
+        inside = front & (u >= 0) & (y >= 0) & (u < w) & (y < h)
+        far = ~inside
+        far[inside] = dist[y[inside], u[inside]] > margin_px
+        out |= far
+    return out
+
+
 def inside_all_masks(views: list[View], pts: np.ndarray) -> np.ndarray:
     """(N,) whether each point (object frame, m) projects inside every view's full mask."""
-    keep = np.ones(len(pts), bool)
-    for v in views:
-        m = v.full_mask if v.full_mask is not None else v.mask
-        pc = pts @ v.R.T + v.t
-        uv = pc @ v.K.T
-        u = np.round(uv[:, 0] / uv[:, 2]).astype(int)
-        w = np.round(uv[:, 1] / uv[:, 2]).astype(int)
-        inside = (u >= 0) & (w >= 0) & (u < m.shape[1]) & (w < m.shape[0]) & (pc[:, 2] > 0)
-        hit = np.zeros(len(pts), bool)
-        hit[inside] = m[w[inside], u[inside]]
-        keep &= hit
-    return keep
+    return ~outside_masks(views, pts)
 
 
 def carve_box(views: list[View], grid: int = 64, margin: float = 0.10
@@ -52,7 +83,7 @@ def carve_box(views: list[View], grid: int = 64, margin: float = 0.10
     c = ray_centre(views)
     half = 0.0
     for v in views:  # the mask's half diagonal back-projected at the centre's depth, x 1.5
-        m = v.full_mask if v.full_mask is not None else v.mask
+        m = silhouette(v)
         ys, xs = np.nonzero(m)
         z = (v.R @ c + v.t)[2]
         half = max(half, 1.5 * 0.5 * np.hypot(np.ptp(xs) + 1, np.ptp(ys) + 1) * z / v.K[0, 0])

@@ -8,11 +8,6 @@ dominant surfel sits in front of the surface: the candidate region is diff above
 `percentile` (SparseGS: 80-98 from a dip test; a fixed percentile here). Pruned: the peak
 surfel of each candidate pixel (default), or SparseGS's rule: the surfels from the first
 contributor through the peak whose exponent -rho/2 > power_thresh (-4, i.e. G > e^-4).
-
-Hull pruning (`outside_masks`) is this project's addition, not the paper's: a surfel centre that
-projects outside a given view's full object mask lies in space that view sees empty, i.e.
-outside the masks' visual hull. Such surfels survive the image loss when they are edge-on or
-faint in that view, and they count as reconstructed points.
 """
 
 from __future__ import annotations
@@ -23,36 +18,6 @@ import torch
 from sgpose_cli.splat.fast import build_pairs_fast
 from sgpose_cli.splat.project import Projected
 from sgpose_cli.splat.reference import eval_pairs
-
-
-def mask_distance(mask: np.ndarray) -> np.ndarray:
-    """(h,w) distance (px) from each pixel centre to the nearest mask pixel; 0 inside."""
-    from scipy.ndimage import distance_transform_edt
-
-    return distance_transform_edt(~mask).astype(np.float32)
-
-
-def outside_masks(dists: list[np.ndarray], Ks: list[np.ndarray], Rs: list[np.ndarray],
-                  ts: list[np.ndarray], pts: np.ndarray, margin_px: float) -> np.ndarray:
-    """(N,) whether each point (object frame) projects more than `margin_px` outside the mask
-    of at least one view (distance maps from `mask_distance`; outside the crop or behind the
-    camera counts as outside). Assumes the object lies inside each image, as carving does."""
-    out = np.zeros(len(pts), bool)
-    for dist, K, R, t in zip(dists, Ks, Rs, ts):
-        h, w = dist.shape
-        pc = pts @ R.T + t
-        z = pc[:, 2]
-        front = z > 0
-        u = np.full(len(pts), -1, np.int64)
-        y = np.full(len(pts), -1, np.int64)
-        uv = pc[front] @ K.T
-        u[front] = np.round(uv[:, 0] / uv[:, 2]).astype(np.int64)
-        y[front] = np.round(uv[:, 1] / uv[:, 2]).astype(np.int64)
-        inside = front & (u >= 0) & (y >= 0) & (u < w) & (y < h)
-        far = ~inside
-        far[inside] = dist[y[inside], u[inside]] > margin_px
-        out |= far
-    return out
 
 
 def floater_pixels(depth_alpha: np.ndarray, alpha: np.ndarray, depth_peak: np.ndarray,

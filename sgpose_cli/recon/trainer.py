@@ -18,10 +18,10 @@ import torch
 from sgpose_cli.recon import losses
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
-from sgpose_cli.recon.init import carve_box, cuboid_points
+from sgpose_cli.recon.init import (carve_box, cuboid_points, mask_distance, outside_masks,
+                                   silhouette)
 from sgpose_cli.recon.model import MIN_KEEP, Surfels
-from sgpose_cli.recon.prune import (floater_pixels, mask_distance, outside_masks,
-                                    surfels_to_prune)
+from sgpose_cli.recon.prune import floater_pixels, surfels_to_prune
 from sgpose_cli.recon.warp import synthetic_views
 from sgpose_cli.splat.project import project
 from sgpose_cli.splat.rasterize import rasterize_surfels
@@ -229,12 +229,9 @@ class Trainer:
         if not self.cfg.hull_prune:
             return 0
         if self._mask_dist is None:   # the given views never change
-            self._mask_dist = [mask_distance(v.full_mask if v.full_mask is not None
-                                             else v.mask) for v in self.views]
-        vs = self.views
-        out = outside_masks(self._mask_dist, [v.K for v in vs], [v.R for v in vs],
-                            [v.t for v in vs], self.model.p["means"].detach().numpy(),
-                            self.cfg.hull_margin_px)
+            self._mask_dist = [mask_distance(silhouette(v)) for v in self.views]
+        out = outside_masks(self.views, self.model.p["means"].detach().numpy(),
+                            self.cfg.hull_margin_px, self._mask_dist)
         if int((~out).sum()) < min_keep:
             return 0
         self.model.keep(torch.as_tensor(~out))
