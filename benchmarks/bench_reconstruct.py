@@ -31,6 +31,7 @@ OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
 PAPER_WARP_AT = {"SGPOSE_RECONSTRUCT_WARP_AT": str(4999 / 30000)}
 ABLATIONS = [("no warp", ["--no-warp"], {}), ("warp at 4999/30k", [], PAPER_WARP_AT),
              ("no prune", ["--no-prune"], {}), ("no geo", ["--no-geo"], {}),
+             ("no hull prune", [], {"SGPOSE_RECONSTRUCT_HULL_PRUNE": "false"}),
              ("init sfm", ["--init", "sfm"], {})]
 
 

@@ -21,8 +21,8 @@ class ReconConfig:
     preset: str = "cpu"
     iterations: int = 3000
     resolution: int = 0            # side of the training crop (px); 0 = native crop size
-    min_resolution: int = 256      # with resolution 0: smaller native crops are upsampled to
-    #                                this (LM-O ape/cat crops are 72-120 px; docs/reconstruct.md)
+    min_resolution: int = 384      # with resolution 0: smaller native crops are upsampled to
+    #                                this (LM-O crops are 72-279 px; docs/reconstruct.md)
     crop_pad: float = 0.15         # crop = mask bbox grown by this share on each side
     seed: int = 0
     # initialisation
@@ -119,14 +119,14 @@ class ReconConfig:
 
 
 def preset(name: str) -> ReconConfig:
-    """The `cpu` preset (3k iterations, native crops of at least 256 px, SH 1) or the paper's
+    """The `cpu` preset (3k iterations, native crops of at least 384 px, SH 1) or the paper's
     `gpu` schedule.
 
     The cpu preset departs from 2DGS where a 3k-iteration sparse-view run measured better on
     LM-O (docs/reconstruct.md, "CPU preset"): a 16x lower xyz learning rate (centres that
     drift fit the 10 images off the surface), no opacity resets (a reset every 300 iterations
     leaves too few steps to recover), no size pruning that 2DGS ties to the first reset,
-    small crops upsampled to 256 px (the filter and densify threshold are in pixels), and
+    small crops upsampled to 384 px (the filter and densify threshold are in pixels), and
     synthetic views warped at half the run, once densification has ended (at 4999 / 30000 a
     3k run warps the depth of iteration 500, and the warp renders then drive densification).
     The gpu preset keeps the 2DGS / paper values.
