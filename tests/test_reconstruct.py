@@ -348,6 +348,7 @@ def test_config_that_would_switch_warping_off_is_refused(run_cli, mug_views, mon
     after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} if out.is_dir() else {}
     assert after == before                    # nothing already written is touched
     assert ReconConfig(warp=False, warp_until=0.1).problems() == []
+    assert [k for k, _ in ReconConfig(hull_margin_px=-1.0).problems()] == ["hull_margin_px"]
 
 
 def test_size_split_halves_wide_surfels_without_gradient():

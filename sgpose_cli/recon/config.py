@@ -108,6 +108,9 @@ class ReconConfig:
         if any(not 0.0 <= f <= 1.0 for f in self.prune_at):
             out.append(("prune_at", f"must be fractions of the run in [0, 1], got "
                                       f"{list(self.prune_at)}"))
+        if self.hull_margin_px < 0:
+            out.append(("hull_margin_px", f"must be >= 0 px, got {self.hull_margin_px} (a "
+                                          "negative margin would prune surfels inside the masks)"))
         if self.warp and self.warp_until < self.warp_at:
             out.append(("warp_until", f"{self.warp_until} is before warp_at {self.warp_at}: no "
                                       "synthetic view would be used (use --no-warp)"))
