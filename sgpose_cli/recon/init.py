@@ -45,18 +45,16 @@ def mask_distance(mask: np.ndarray) -> np.ndarray:
     return distance_transform_edt(~mask).astype(np.float32)
 
 
-def outside_masks(views: list[View], pts: np.ndarray, margin_px: float = 0.0,
-                  dists: list[np.ndarray] | None = None) -> np.ndarray:
+def outside_masks(views: list[View], pts: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
     """(N,) whether each point (object frame, m) projects more than `margin_px` outside the
     silhouette of at least one view, off its crop or behind its camera (nearest pixel).
 
-    `dists` are the views' `mask_distance(silhouette(v))` maps, to reuse across calls. Assumes
-    the object lies inside each image: the crop's padding beyond the image counts as empty.
+    Assumes the object lies inside each image: the crop's padding beyond the image counts as
+    empty.
     """
-    if dists is None:
-        dists = [mask_distance(silhouette(v)) for v in views]
     out = np.zeros(len(pts), bool)
-    for v, dist in zip(views, dists):
+    for v in views:
+        dist = mask_distance(silhouette(v))
         h, w = dist.shape
         pc = pts @ v.R.T + v.t
         front = pc[:, 2] > 0

@@ -18,8 +18,7 @@ import torch
 from sgpose_cli.recon import losses
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
-from sgpose_cli.recon.init import (carve_box, cuboid_points, mask_distance, outside_masks,
-                                   silhouette)
+from sgpose_cli.recon.init import carve_box, cuboid_points, outside_masks
 from sgpose_cli.recon.model import MIN_KEEP, Surfels
 from sgpose_cli.recon.prune import floater_pixels, surfels_to_prune
 from sgpose_cli.recon.warp import synthetic_views
@@ -69,7 +68,6 @@ class Trainer:
         self.events: list[dict] = []
         self.it = 0
         self.elapsed = 0.0
-        self._mask_dist: list[np.ndarray] | None = None   # per given view, for hull pruning
         self.lo, self.hi = carve_box(views, cfg.carve_grid, cfg.carve_margin)
         self.size = float(np.linalg.norm(self.hi - self.lo))      # object scale (m)
         self.extent = camera_extent(views)
@@ -228,10 +226,8 @@ class Trainer:
         full mask of a given view (space that view sees empty)."""
         if not self.cfg.hull_prune:
             return 0
-        if self._mask_dist is None:   # the given views never change
-            self._mask_dist = [mask_distance(silhouette(v)) for v in self.views]
         out = outside_masks(self.views, self.model.p["means"].detach().numpy(),
-                            self.cfg.hull_margin_px, self._mask_dist)
+                            self.cfg.hull_margin_px)
         if int((~out).sum()) < min_keep:
             return 0
         self.model.keep(torch.as_tensor(~out))
