@@ -282,3 +282,32 @@ def test_fit_target_image_loss_falls():
         opt.step()
     end = sum(loss_at(i).item() for i in range(3)) / 3
     assert end < 0.4 * start, (start, end)
+
+
+def test_fast_interleaved_renders_keep_their_buffers():
+    """Two live numba renders (the pooled work buffers) backpropagate as if each ran alone."""
+    scenes = [random_scene(s, n=40, W=24, H=20) for s in (0, 3)]
+    alone = []
+    for sc in scenes:
+        params, rest = _params(sc)
+        out = rasterize_surfels(*params, *rest, backend="numba")
+        _loss(out, MAP_WEIGHTS, torch.Generator().manual_seed(1)).backward()
+        alone.append([p.grad.clone() for p in params])
+    live = [(_params(sc)) for sc in scenes]
+    outs = [rasterize_surfels(*p, *r, backend="numba") for p, r in live]   # both graphs alive
+    for (params, _), out, ref in zip(reversed(live), reversed(outs), reversed(alone)):
+        _loss(out, MAP_WEIGHTS, torch.Generator().manual_seed(1)).backward()
+        for a, b in zip(params, ref):
+            assert torch.equal(a.grad, b)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_visible_flags_the_surfels_with_pairs(backend):
+    """visible is True exactly for surfels that reach some pixel: one moved off screen is not."""
+    means, quats, scales, opac, rgb, K, R, t, W, H = random_scene(2, n=30, W=24, H=20)
+    means = means.clone()
+    means[7] += torch.tensor([50.0, 0.0, 0.0], dtype=means.dtype)
+    out = rasterize_surfels(means, quats, scales, opac, rgb, K, R, t, W, H, backend=backend)
+    assert not bool(out["visible"][7])
+    ref = rasterize_surfels(means, quats, scales, opac, rgb, K, R, t, W, H, backend="torch")
+    assert torch.equal(out["visible"], ref["visible"]) and int(out["visible"].sum()) > 20

@@ -473,3 +473,27 @@ def test_hull_pruning_drops_centres_in_seen_free_space(mug_views):
     tr2.train()
     its = [e["it"] for e in tr2.events if e["event"] == "hull_prune"]
     assert its == [cfg.iterations]
+
+
+def test_ssim_equals_a_per_pixel_11x11_window():
+    """The separable SSIM equals the 2D 11x11 Gaussian window (sigma 1.5, zero padding) summed
+    pixel by pixel; an image against itself scores 1."""
+    from sgpose_cli.recon.losses import ssim_map
+    g = torch.Generator().manual_seed(0)
+    a = torch.rand(13, 17, 3, generator=g, dtype=torch.float64)
+    b = (a + 0.2 * torch.rand(13, 17, 3, generator=g, dtype=torch.float64)).clamp(0, 1)
+    k = np.exp(-((np.arange(11) - 5) ** 2) / (2 * 1.5 ** 2))
+    win = np.outer(k, k) / k.sum() ** 2
+    A, B = (np.pad(x.numpy(), ((5, 5), (5, 5), (0, 0))) for x in (a, b))
+    ref = np.zeros((13, 17))
+    for y in range(13):
+        for x in range(17):
+            pa, pb = A[y:y + 11, x:x + 11], B[y:y + 11, x:x + 11]
+            mom = lambda z: np.einsum("ij,ijc->c", win, z)   # noqa: E731
+            mx, my = mom(pa), mom(pb)
+            sxx, syy, sxy = mom(pa * pa) - mx ** 2, mom(pb * pb) - my ** 2, mom(pa * pb) - mx * my
+            c1, c2 = 0.01 ** 2, 0.03 ** 2
+            ref[y, x] = np.mean((2 * mx * my + c1) * (2 * sxy + c2)
+                                / ((mx ** 2 + my ** 2 + c1) * (sxx + syy + c2)))
+    assert np.allclose(ssim_map(a, b).numpy(), ref, atol=1e-12)
+    assert torch.allclose(ssim_map(a, a), torch.ones(13, 17, dtype=torch.float64))

@@ -10,25 +10,30 @@ import torch.nn.functional as F
 
 
 def _window(size: int = 11, sigma: float = 1.5, dtype=torch.float32) -> torch.Tensor:
+    """The normalised 1D Gaussian (size,); the 2D window is its outer product."""
     g = torch.tensor([math.exp(-((x - size // 2) ** 2) / (2 * sigma ** 2)) for x in range(size)],
                      dtype=dtype)
-    g = g / g.sum()
-    return (g[:, None] @ g[None, :])[None, None]
+    return g / g.sum()
 
 
 def ssim_map(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Per-pixel SSIM of two (H,W,3) images in [0,1], averaged over channels -> (H,W)."""
-    x = a.permute(2, 0, 1)[None]
-    y = b.permute(2, 0, 1)[None]
-    w = _window(dtype=a.dtype).repeat(3, 1, 1, 1)
-    conv = lambda z: F.conv2d(z, w, padding=5, groups=3)  # noqa: E731
-    mx, my = conv(x), conv(y)
-    sxx = conv(x * x) - mx * mx
-    syy = conv(y * y) - my * my
-    sxy = conv(x * y) - mx * my
+    x = a.permute(2, 0, 1)
+    y = b.permute(2, 0, 1)
+    # the 5 local moments of the 3 channels in one grouped conv; the window is separable, so a
+    # row pass and a column pass (22 taps) equal the 11x11 window (121 taps) with zero padding
+    z = torch.cat([x, y, x * x, y * y, x * y], 0)[None]
+    g = _window(dtype=a.dtype)
+    c = z.shape[1]
+    z = F.conv2d(z, g.view(1, 1, 1, -1).expand(c, 1, 1, -1), padding=(0, 5), groups=c)
+    z = F.conv2d(z, g.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(5, 0), groups=c)
+    mx, my, exx, eyy, exy = z[0].split(3, 0)
+    sxx = exx - mx * mx
+    syy = eyy - my * my
+    sxy = exy - mx * my
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
-    return s[0].mean(0)
+    return s.mean(0)
 
 
 def image_loss(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor,

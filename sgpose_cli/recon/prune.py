@@ -48,7 +48,7 @@ def surfels_to_prune(P: Projected, peak_id: np.ndarray, pixels: np.ndarray, widt
     if mode == "peak":
         ids = peak_id.reshape(-1)[pixels.reshape(-1)]
         return np.unique(ids[ids >= 0])
-    start, gids = build_pairs_fast(P, width, height)
+    start, gids, _ = build_pairs_fast(P, width, height)
     pix_ids, gid_list = [], []
     for p in np.flatnonzero(pixels):
         lst = gids[start[p]:start[p + 1]]
@@ -61,7 +61,7 @@ def surfels_to_prune(P: Projected, peak_id: np.ndarray, pixels: np.ndarray, widt
     if not pix_ids:
         return np.zeros(0, np.int64)
     pix = torch.as_tensor(np.concatenate(pix_ids))
-    g = torch.as_tensor(np.concatenate(gid_list))
+    g = torch.as_tensor(np.concatenate(gid_list).astype(np.int64))
     with torch.no_grad():
         M, c2d, o = P.M.detach(), P.c2d.detach(), P.opacity.detach()
         px, py = (pix % width).to(M.dtype), (pix // width).to(M.dtype)

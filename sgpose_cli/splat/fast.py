@@ -16,6 +16,8 @@ Derivation, with w_i = alpha_i T_i and g_w the loss gradient w.r.t. w_i:
 
 from __future__ import annotations
 
+import sys
+
 import numba
 import numpy as np
 import torch
@@ -120,23 +122,22 @@ def _prepass(M, c2d, opac, rect, order, cand_off, W, near, out_pix, kept):
 
 
 @njit(cache=True, parallel=True)
-def _bin(out_pix, order, cand_off, kept, HW, nc):
-    """Stable counting sort of the kept pairs by pixel: (start (HW+1), surfel id per pair).
+def _bin(out_pix, order, cand_off, kept, counts, offs, start, gids):
+    """Stable counting sort of the kept pairs by pixel into start (HW+1) and gids (a surfel id
+    per pair); counts and offs are (nc, HW) work arrays.
 
     The depth-ordered surfels are split into nc contiguous chunks; each chunk counts its pairs
     per pixel, an exclusive scan over (pixel, chunk) gives every chunk its write offsets, and the
     chunks fill in parallel, so each pixel's list keeps the depth order.
     """
     n = order.shape[0]
-    nc = max(1, min(nc, n))
+    nc, HW = counts.shape
     bounds = np.linspace(0, n, nc + 1).astype(np.int64)
-    counts = np.zeros((nc, HW), np.int64)
     for c in prange(nc):
+        counts[c, :] = 0
         for r in range(bounds[c], bounds[c + 1]):
             for j in range(kept[r]):
                 counts[c, out_pix[cand_off[r] + j]] += 1
-    start = np.zeros(HW + 1, np.int64)
-    offs = np.zeros((nc, HW), np.int64)
     acc = 0
     for p in range(HW):
         start[p] = acc
@@ -144,7 +145,6 @@ def _bin(out_pix, order, cand_off, kept, HW, nc):
             offs[c, p] = acc
             acc += counts[c, p]
     start[HW] = acc
-    gids = np.empty(acc, np.int64)
     for c in prange(nc):
         fill = offs[c]
         for r in range(bounds[c], bounds[c + 1]):
@@ -153,7 +153,6 @@ def _bin(out_pix, order, cand_off, kept, HW, nc):
                 p = out_pix[cand_off[r] + j]
                 gids[fill[p]] = k
                 fill[p] += 1
-    return start, gids
 
 
 @njit(cache=True, parallel=True)
@@ -312,22 +311,47 @@ def _np(t: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(t.detach().cpu().numpy())
 
 
+# Work buffers kept between calls. The pair arrays of a 384 px crop are 10-50 MB each; fresh
+# ones are new pages that the kernel zero-fills on first touch, which cost as much as the
+# prepass itself (bench_rasterizer.py, "fresh buffers" row).
+_POOL: dict[str, np.ndarray] = {}
+
+
+def _buffer(key: str, n: int, dtype) -> np.ndarray:
+    """An uninitialised (n,) array, from the pool when no earlier result still holds it."""
+    buf = _POOL.get(key)
+    # references to a free buffer: the pool, `buf` and getrefcount's argument; a view handed
+    # out earlier (a torch map, a saved autograd context) adds one through its .base
+    if buf is None or buf.dtype != dtype or len(buf) < n or sys.getrefcount(buf) > 3:
+        buf = np.empty(max(n, int(1.25 * n), 1024), dtype)
+        _POOL[key] = buf
+    return buf[:n]
+
+
 def build_pairs_fast(P: Projected, width: int, height: int, near: float = NEAR_N
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """(start (HW+1), surfel id per pair) with each pixel's pairs in centre-depth order."""
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start (HW+1), surfel id per pair, visible (N) bool) with each pixel's pairs in
+    centre-depth order; visible: the surfel has at least one pair."""
     M = _np(P.M).reshape(-1, 9)
     order = np.argsort(_np(P.depth), kind="stable")
-    order = order[_np(P.valid)[order]]
+    order = order[_np(P.valid)[order]].astype(np.int64)
     rect = _np(P.rect)
     area = ((rect[order, 2] - rect[order, 0] + 1).clip(0)
             * (rect[order, 3] - rect[order, 1] + 1).clip(0))
     cand_off = np.concatenate([[0], np.cumsum(area)]).astype(np.int64)
-    out_pix = np.empty(int(cand_off[-1]), np.int64)
+    out_pix = _buffer("cand_pix", int(cand_off[-1]), np.int32)
     kept = np.zeros(len(order), np.int64)
-    _prepass(M, _np(P.c2d), _np(P.opacity), rect, order.astype(np.int64), cand_off, width,
-             near, out_pix, kept)
-    return _bin(out_pix, order.astype(np.int64), cand_off, kept, width * height,
-                numba.get_num_threads())
+    _prepass(M, _np(P.c2d), _np(P.opacity), rect, order, cand_off, width, near, out_pix, kept)
+    HW = width * height
+    nc = max(1, min(numba.get_num_threads(), len(order)))
+    counts = _buffer("bin_counts", nc * HW, np.int64).reshape(nc, HW)
+    offs = _buffer("bin_offs", nc * HW, np.int64).reshape(nc, HW)
+    start = np.empty(HW + 1, np.int64)
+    gids = _buffer("gids", int(kept.sum()), np.int32)
+    _bin(out_pix, order, cand_off, kept, counts, offs, start, gids)
+    visible = np.zeros(M.shape[0], bool)
+    visible[order[kept > 0]] = True
+    return start, gids, visible
 
 
 class _Composite(torch.autograd.Function):
@@ -344,7 +368,8 @@ class _Composite(torch.autograd.Function):
         peak_k = np.full(HW, -1, np.int64)
         peak_z = np.zeros(HW, dt)
         K = len(gids)
-        scratch = (np.zeros(K, dt), np.zeros(K, dt), np.zeros(K, dt))
+        # per-pair T, alpha, depth for the backward: written before they are read
+        scratch = tuple(_buffer(f"pair_{c}", K, dt) for c in "TAZ")
         sums = np.zeros((HW, 2), dt)
         _forward(start, gids, *arrs, width, near, far, out, n_contrib, med_j, peak_k, peak_z,
                  *scratch, sums)
@@ -373,7 +398,7 @@ class _Composite(torch.autograd.Function):
 def composite_fast(P: Projected, width: int, height: int, near: float = NEAR_N,
                    far: float = FAR_N) -> dict[str, torch.Tensor]:
     """The maps of `reference.composite`, from the compiled kernels (CPU tensors)."""
-    start, gids = build_pairs_fast(P, width, height, near)
+    start, gids, visible = build_pairs_fast(P, width, height, near)
     out, n_contrib, peak_k, peak_z = _Composite.apply(P.M, P.c2d, P.opacity, P.rgb, P.normal,
                                                       start, gids, width, height, near, far)
     shp = (height, width)
@@ -382,4 +407,4 @@ def composite_fast(P: Projected, width: int, height: int, near: float = NEAR_N,
             "distortion": out[:, 8].reshape(shp), "distortion_l1": out[:, 9].reshape(shp),
             "depth_median": out[:, 10].reshape(shp), "depth_peak": peak_z.reshape(shp),
             "peak_id": peak_k.reshape(shp), "n_contrib": n_contrib.reshape(shp),
-            "gid": torch.from_numpy(gids)}
+            "visible": torch.from_numpy(visible), "n_pairs": len(gids)}

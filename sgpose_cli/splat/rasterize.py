@@ -10,6 +10,7 @@ Two interchangeable compositing back ends compute the same maps:
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 from sgpose_cli.splat.constants import FAR_N, NEAR_N
 from sgpose_cli.splat.project import project
@@ -24,16 +25,13 @@ def normal_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
                             torch.arange(W, dtype=dt, device=depth.device), indexing="ij")
     X = torch.stack([(xs - K[0, 2]) / K[0, 0] * depth, (ys - K[1, 2]) / K[1, 1] * depth, depth],
                     -1)
-    out = torch.zeros_like(X)
     if H < 3 or W < 3:
-        return out
+        return torch.zeros_like(X)
     dy = X[2:, 1:-1] - X[:-2, 1:-1]
     dx = X[1:-1, 2:] - X[1:-1, :-2]
     n = torch.linalg.cross(dy, dx, dim=-1)
     n = n / torch.linalg.norm(n, dim=-1, keepdim=True).clamp_min(1e-12)
-    out = out.clone()
-    out[1:-1, 1:-1] = n
-    return out
+    return F.pad(n, (0, 0, 1, 1, 1, 1))   # a zero border (cheaper than an indexed write)
 
 
 def rasterize_surfels(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor,
@@ -70,10 +68,13 @@ def rasterize_surfels(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
         from sgpose_cli.splat.reference import build_pairs, composite
         pix, gid = build_pairs(P, width, height, near)
         maps = composite(P, pix, gid, width, height, near, far)
+        visible = torch.zeros(len(means), dtype=torch.bool, device=dev)
+        visible[gid] = True
+        n_pairs = len(gid)
     elif backend == "numba":
         from sgpose_cli.splat.fast import composite_fast
         maps = composite_fast(P, width, height, near, far)
-        gid = maps.pop("gid")
+        visible, n_pairs = maps.pop("visible"), maps.pop("n_pairs")
     else:
         raise ValueError(f"unknown rasterizer backend {backend!r}")
     bg = (torch.zeros(3, dtype=dt, device=dev) if background is None
@@ -83,9 +84,6 @@ def rasterize_surfels(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     depth_exp = torch.nan_to_num(maps["D"] / A, nan=0.0, posinf=0.0, neginf=0.0)
     depth_exp = torch.where(A > 0, depth_exp, torch.zeros_like(depth_exp))
     nfd = normal_from_depth(depth_exp, K)
-    visible = torch.zeros(len(means), dtype=torch.bool, device=dev)
-    if len(gid):
-        visible[gid] = True
     return {
         "rgb": rgb, "alpha": A, "depth_expected": depth_exp,
         "depth_alpha": A * maps["depth_median"], "depth_median": maps["depth_median"],
@@ -94,7 +92,7 @@ def rasterize_surfels(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
         "normal_from_depth": nfd, "normal_from_depth_world": nfd @ R,
         "distortion": maps["distortion"], "distortion_l1": maps["distortion_l1"],
         "n_contrib": maps["n_contrib"], "radii": P.radius, "visible": visible,
-        "means2d": P.means2d, "n_pairs": torch.tensor(len(gid)),
+        "means2d": P.means2d, "n_pairs": torch.tensor(n_pairs),
     }
 
 
