@@ -1,5 +1,6 @@
 """Surfel rasterizer: forward+backward ms, kept pairs per second and peak memory, for the
-PyTorch pair-list reference and the compiled (numba) path, in the same run, on 2 threads.
+PyTorch pair-list reference and the compiled (numba) path, in the same run, on 2 threads; the
+last column is the numba path with fresh work buffers on every call (no pool, fast._buffer).
 
 Scene (../shared/reference/cpu-performance-measurements.md section 1): surfels on a bumpy unit
 sphere seen from 3.5 units with f = 1.4 W; "surface" = tangent surfels of 2-6 px 3-sigma radius,
@@ -20,7 +21,7 @@ from _common import REPO, peak_rss_mib
 
 CASES = [(128, 4096, "surface"), (128, 20000, "surface"), (256, 4096, "surface"),
          (256, 20000, "surface"), (128, 4096, "init"), (256, 4096, "init"),
-         (128, 20000, "init"), (256, 20000, "init")]
+         (128, 20000, "init"), (256, 20000, "init"), (384, 20000, "surface")]
 
 
 def scene(W: int, n: int, kind: str, seed: int = 0):
@@ -58,6 +59,11 @@ def run_one(W: int, n: int, kind: str, impl: str, quick: bool) -> dict:
     import torch
     torch.set_num_threads(2)
     from sgpose_cli.splat.rasterize import rasterize_surfels
+    if impl == "numba-fresh":   # what the pool saves: a new array for every work buffer
+        import numpy as np
+        from sgpose_cli.splat import fast
+        fast._buffer = lambda key, n, dtype: np.empty(n, dtype)   # noqa: ARG005
+        impl = "numba"
     means, quats, scales, opac, rgb, K, R, t, W_, H = scene(W, n, kind)
     params = [x.clone().requires_grad_(True) for x in (means, quats, scales, opac, rgb)]
     target = torch.rand(H, W_, 3, generator=torch.Generator().manual_seed(1))
@@ -97,10 +103,10 @@ def main() -> None:
           "(median; init cases with 20k surfels: 3 repeats)")
     print(f"{'image':>6}{'surfels':>8}{'kind':>9}{'kept pairs':>12} | {'torch ms':>9}"
           f"{'Mpair/s':>8}{'RSS MiB':>8} | {'numba ms':>9}{'Mpair/s':>8}{'RSS MiB':>8}"
-          f"{'speed-up':>9}")
+          f"{'speed-up':>9} | {'fresh ms':>9}")
     for W, n, kind in cases:
         res = {}
-        for impl in ("torch", "numba"):
+        for impl in ("torch", "numba", "numba-fresh"):
             p = subprocess.run([sys.executable, __file__, "--one", str(W), str(n), kind, impl,
                                 "1" if quick else "0"], capture_output=True, text=True,
                                cwd=REPO / "benchmarks")
@@ -108,10 +114,10 @@ def main() -> None:
                 print(p.stderr[-2000:])
                 raise SystemExit(1)
             res[impl] = json.loads(p.stdout.strip().splitlines()[-1])
-        a, b = res["torch"], res["numba"]
+        a, b, c = res["torch"], res["numba"], res["numba-fresh"]
         print(f"{W:>5}²{n:>8}{kind:>9}{b['pairs']:>12,} | {a['ms']:>9.1f}{a['mpairs_s']:>8.2f}"
               f"{a['rss']:>8.0f} | {b['ms']:>9.1f}{b['mpairs_s']:>8.2f}{b['rss']:>8.0f}"
-              f"{a['ms'] / b['ms']:>8.2f}x")
+              f"{a['ms'] / b['ms']:>8.2f}x | {c['ms']:>9.1f}")
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ columns score the rendered surface (median-depth pixels of the given views, back
 The simple baseline measured in the same run is the visual hull of the same 10 masks (surface of
 2 mm voxels, scored like the surfel centres): what the silhouettes alone give, in seconds.
 Run: .venv/bin/python benchmarks/bench_reconstruct.py [--objects ape,driller] [--ablate cat]
-     [--iterations N] [--no-ablations]
+     [--iterations N] [--no-ablations]   (--objects "" runs only the ablations)
 """
 
 from __future__ import annotations
@@ -32,7 +32,9 @@ PAPER_WARP_AT = {"SGPOSE_RECONSTRUCT_WARP_AT": str(4999 / 30000)}
 ABLATIONS = [("no warp", ["--no-warp"], {}), ("warp at 4999/30k", [], PAPER_WARP_AT),
              ("no prune", ["--no-prune"], {}), ("no geo", ["--no-geo"], {}),
              ("no hull prune", [], {"SGPOSE_RECONSTRUCT_HULL_PRUNE": "false"}),
-             ("init sfm", ["--init", "sfm"], {})]
+             ("init sfm", ["--init", "sfm"], {}),
+             # the same preset from another random cuboid: what run-to-run noise looks like
+             ("seed 1", [], {"SGPOSE_RECONSTRUCT_SEED": "1"})]
 
 
 def sg(ws: Path, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -106,7 +108,7 @@ def main() -> None:
     if not (mirror / "test/000002/mask_visib").is_dir():
         p = sg(ws, "masks", "--dataset", str(LMO), "--out", str(mirror))
         assert p.returncode == 0, p.stderr
-    names = a.objects.split(",")
+    names = [n for n in a.objects.split(",") if n]
     for n in names + ([a.ablate] if not a.no_ablations else []):
         p = sg(ws, "select-views", "--dataset", str(mirror), "--scene", "2", "--obj", n, "--n",
                "10", "--min-visib", "0.9")

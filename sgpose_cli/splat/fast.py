@@ -313,7 +313,7 @@ def _np(t: torch.Tensor) -> np.ndarray:
 
 # Work buffers kept between calls. The pair arrays of a 384 px crop are 10-50 MB each; fresh
 # ones are new pages that the kernel zero-fills on first touch, which cost as much as the
-# prepass itself (bench_rasterizer.py, "fresh buffers" row).
+# prepass itself (bench_rasterizer.py, "fresh ms" column).
 _POOL: dict[str, np.ndarray] = {}
 
 
