@@ -311,9 +311,9 @@ def _np(t: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(t.detach().cpu().numpy())
 
 
-# Work buffers kept between calls. The pair arrays of a 384 px crop are 10-50 MB each; fresh
-# ones are new pages that the kernel zero-fills on first touch, which cost as much as the
-# prepass itself (bench_rasterizer.py, "fresh ms" column).
+# Work buffers kept between calls. The pair arrays of a 384 px LM-O crop are 10-50 MB each;
+# above glibc's 32 MB mmap limit a fresh one is new pages that the kernel zero-fills on first
+# touch: the eggbox pre-pass took 113 ms on fresh buffers, 26 ms on reused ones (docs/rasterizer.md).
 _POOL: dict[str, np.ndarray] = {}
 
 
