@@ -313,7 +313,8 @@ def _np(t: torch.Tensor) -> np.ndarray:
 
 # Work buffers kept between calls. The pair arrays of a 384 px LM-O crop are 10-50 MB each;
 # above glibc's 32 MB mmap limit a fresh one is new pages that the kernel zero-fills on first
-# touch: the eggbox pre-pass took 113 ms on fresh buffers, 26 ms on reused ones (docs/rasterizer.md).
+# touch: the eggbox pre-pass took 113 ms on fresh buffers, 26 ms on reused ones
+# (docs/rasterizer.md).
 _POOL: dict[str, np.ndarray] = {}
 
 
