@@ -293,7 +293,7 @@ def test_fast_interleaved_renders_keep_their_buffers():
         out = rasterize_surfels(*params, *rest, backend="numba")
         _loss(out, MAP_WEIGHTS, torch.Generator().manual_seed(1)).backward()
         alone.append([p.grad.clone() for p in params])
-    live = [(_params(sc)) for sc in scenes]
+    live = [_params(sc) for sc in scenes]
     outs = [rasterize_surfels(*p, *r, backend="numba") for p, r in live]   # both graphs alive
     for (params, _), out, ref in zip(reversed(live), reversed(outs), reversed(alone)):
         _loss(out, MAP_WEIGHTS, torch.Generator().manual_seed(1)).backward()

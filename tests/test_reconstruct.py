@@ -485,14 +485,14 @@ def test_ssim_equals_a_per_pixel_11x11_window():
     k = np.exp(-((np.arange(11) - 5) ** 2) / (2 * 1.5 ** 2))
     win = np.outer(k, k) / k.sum() ** 2
     A, B = (np.pad(x.numpy(), ((5, 5), (5, 5), (0, 0))) for x in (a, b))
+    mom = lambda z: np.einsum("ij,ijc->c", win, z)   # noqa: E731  window-weighted mean
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
     ref = np.zeros((13, 17))
     for y in range(13):
         for x in range(17):
             pa, pb = A[y:y + 11, x:x + 11], B[y:y + 11, x:x + 11]
-            mom = lambda z: np.einsum("ij,ijc->c", win, z)   # noqa: E731
             mx, my = mom(pa), mom(pb)
             sxx, syy, sxy = mom(pa * pa) - mx ** 2, mom(pb * pb) - my ** 2, mom(pa * pb) - mx * my
-            c1, c2 = 0.01 ** 2, 0.03 ** 2
             ref[y, x] = np.mean((2 * mx * my + c1) * (2 * sxy + c2)
                                 / ((mx ** 2 + my ** 2 + c1) * (sxx + syy + c2)))
     assert np.allclose(ssim_map(a, b).numpy(), ref, atol=1e-12)

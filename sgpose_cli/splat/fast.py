@@ -324,7 +324,7 @@ def _buffer(key: str, n: int, dtype) -> np.ndarray:
     # references to a free buffer: the pool, `buf` and getrefcount's argument; a view handed
     # out earlier (a torch map, a saved autograd context) adds one through its .base
     if buf is None or buf.dtype != dtype or len(buf) < n or sys.getrefcount(buf) > 3:
-        buf = np.empty(max(n, int(1.25 * n), 1024), dtype)
+        buf = np.empty(max(int(1.25 * n), 1024), dtype)   # room to grow
         _POOL[key] = buf
     return buf[:n]
 
