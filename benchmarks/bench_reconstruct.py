@@ -8,6 +8,8 @@ surfel fit on the driller, 8 min): acc 0.10 / 0.55 / 0.77 at 1 / 3 / 5 mm. The l
 columns score the rendered surface (median-depth pixels of the given views, back-projected).
 The simple baseline measured in the same run is the visual hull of the same 10 masks (surface of
 2 mm voxels, scored like the surfel centres): what the silhouettes alone give, in seconds.
+A second table splits each object's centres by whether their nearest GT surface point is seen
+by a given view (recon_metrics.seen_samples): where the views constrain the geometry.
 Run: .venv/bin/python benchmarks/bench_reconstruct.py [--objects ape,driller] [--ablate cat]
      [--iterations N] [--no-ablations]   (--objects "" runs only the ablations)
 """
@@ -92,6 +94,16 @@ def row(label: str, r: dict) -> str:
                f"  x{r['acc@5mm'] / max(r['h_acc@5mm'], 1e-9):.2f}"))
 
 
+def seen_row(label: str, r: dict) -> str:
+    """Share of the GT surface some given view sees, share of the centres nearest it, and the
+    accuracy of the centres nearest a seen / an unseen part (recon_metrics.seen_samples)."""
+    if "error" in r or "seen_surface" not in r:
+        return f"{label:<22} -"
+    acc = lambda part: " ".join(f"{r[f'acc_{part}@{t}mm']:.3f}" for t in (1, 3, 5))
+    return (f"{label:<22}{r['seen_surface']:>8.3f}{r['seen_points']:>8.3f}   {acc('seen')}"
+            f"   {acc('unseen')}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--objects", default=",".join(OBJS))
@@ -132,6 +144,10 @@ def main() -> None:
         mean["surfels"] = int(mean["surfels"])
         print(row("mean", mean))
     print("paper (RTX 3090, ~10 min, LM):  acc 0.409 / 0.625 / 0.904")
+    print(f"{'where the views see':<22}{'surface':>8}{'centres':>8}   acc@1/3/5 seen"
+          "      acc@1/3/5 unseen")
+    for r in rows:
+        print(seen_row(r["name"], r))
     if a.no_ablations:
         return
     print(f"ablations on {a.ablate}:")

@@ -296,6 +296,47 @@ def test_view_weights_equal_the_blend_weights_and_hidden_surfels_go():
     assert len(tr.model) == 1 and abs(float(tr.model.p["means"][0, 2].detach()) - 0.5) < 1e-9
 
 
+def test_interior_surfels_against_planes():
+    """Two cameras over a rendered plane: a centre 5 cm behind the surface in both views is
+    interior; 5 mm behind (within the 1 cm tolerance) is not; behind in one view but on the
+    surface in the other is not; one that projects onto no rendered object pixel is not."""
+    from sgpose_cli.recon.prune import interior_clearance, interior_surfels
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 31.5], [0, 0, 1]])
+    alpha = np.zeros((64, 64))
+    alpha[16:48, 16:48] = 1.0
+    I = np.eye(3)
+    cam_a = (K, I, np.zeros(3), alpha, np.full((64, 64), 1.0))     # surface at z = 1 m
+    deep = np.full((64, 64), 1.0)
+    deep[:, 32:] = 1.1                                             # right half 10 cm deeper
+    cam_b = (K, I, np.zeros(3), alpha, deep)
+    pts = np.array([[-0.05, 0.0, 1.05],    # left: 5 cm behind in both -> interior
+                    [-0.05, 0.0, 1.005],   # left: 5 mm behind -> within tol
+                    [0.05, 0.0, 1.05],     # right: behind in a, in front in b -> kept
+                    [0.5, 0.0, 1.05]])     # projects off the rendered object -> kept
+    clear = interior_clearance(pts, [cam_a, cam_b])
+    assert np.allclose(clear[:3], [0.05, 0.005, -0.05]) and clear[3] == -np.inf
+    assert interior_surfels(clear, tol=0.01).tolist() == [True, False, False, False]
+    one = interior_surfels(interior_clearance(pts, [cam_a]), tol=0.01)
+    assert one.tolist() == [True, False, True, False]
+    # a cap keeps the deepest: move the third 1 cm deeper, allow one of the two
+    pts[2, 2] = 1.06
+    capped = interior_surfels(interior_clearance(pts, [cam_a]), tol=0.01, max_share=0.25)
+    assert capped.tolist() == [False, False, True, False]
+
+
+def test_prune_interior_drops_the_surfel_behind_an_opaque_one():
+    """Of two fronto-parallel surfels 2 cm apart, the back one is behind the rendered surface
+    in both views and goes; 5 mm apart (under the 1 cm tolerance) both stay."""
+    tr = _frontal_pair((0.5, 0.52))
+    tr.size, tr.cfg.interior_tol = 1.0, 0.01
+    assert tr.prune_interior(max_share=0.2, min_keep=1) == 0      # a cap of 0.4 surfels
+    assert tr.prune_interior(max_share=1.0, min_keep=1) == 1
+    assert abs(float(tr.model.p["means"][0, 2].detach()) - 0.5) < 1e-9
+    tr = _frontal_pair((0.5, 0.505))
+    tr.size, tr.cfg.interior_tol = 1.0, 0.01
+    assert tr.prune_interior(max_share=1.0, min_keep=1) == 0 and len(tr.model) == 2
+
+
 def test_surface_points_lie_on_the_rendered_plane():
     """Back-projected median-depth pixels of a fronto-parallel surfel at z = 0.5 m lie on that
     plane (mm, model frame)."""

@@ -6,14 +6,25 @@ whose distance to the GT surface is below tau. comp@5: share of GT surface sampl
 of a reconstructed point. The surface distance is the distance to the nearest of a dense,
 uniform sample of the GT surface (16 samples per mm^2, so about 0.25 mm spacing, plus the
 vertices), which overestimates the true point-to-triangle distance by at most that spacing.
+
+Seen surface (optional, `cams`): a GT surface sample is seen when some given view sees it (it
+projects into that view's visible mask with its depth within SEEN_TOL_MM of the GT depth map
+there). acc_seen@tau / acc_unseen@tau split the reconstructed points by whether their nearest GT
+sample is seen: what the views constrain, and what only the silhouettes do.
 """
 
 from __future__ import annotations
 
+from typing import Sequence, Tuple
+
 import numpy as np
+
+# (K, R, t mm, visible mask, GT depth mm) of one view; see seen_samples
+SeenCamera = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 SAMPLES_PER_MM2 = 16.0
 MAX_SAMPLES = 3_000_000
+SEEN_TOL_MM = 2.0
 
 
 def surface_samples(pts: np.ndarray, faces: np.ndarray, seed: int = 0,
@@ -30,21 +41,57 @@ def surface_samples(pts: np.ndarray, faces: np.ndarray, seed: int = 0,
     return np.concatenate([np.einsum("nk,nkc->nc", b, tri[f]), pts])
 
 
+def seen_samples(samples: np.ndarray, cams: Sequence[SeenCamera],
+                 tol_mm: float = SEEN_TOL_MM) -> np.ndarray:
+    """(n,) bool: which surface samples (model frame, mm) some camera sees. A camera is
+    (K (3,3), R (3,3), t (3) mm, visible mask (h,w) bool, GT depth (h,w) mm, 0 = no surface);
+    a sample is seen where it projects (integer pixel centres) into the mask with its z within
+    tol_mm of the GT depth."""
+    seen = np.zeros(len(samples), bool)
+    for K, R, t, mask, depth in cams:
+        X = samples @ np.asarray(R, float).T + np.asarray(t, float).reshape(3)
+        z = X[:, 2]
+        ok = z > 0
+        u = np.full(len(X), -1, np.int64)
+        v = np.full(len(X), -1, np.int64)
+        u[ok] = np.round(K[0, 0] * X[ok, 0] / z[ok] + K[0, 2]).astype(np.int64)
+        v[ok] = np.round(K[1, 1] * X[ok, 1] / z[ok] + K[1, 2]).astype(np.int64)
+        h, w = mask.shape
+        ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        i = np.flatnonzero(ok)
+        hit = mask[v[i], u[i]] & (depth[v[i], u[i]] > 0) & (np.abs(depth[v[i], u[i]] - z[i])
+                                                             < tol_mm)
+        seen[i[hit]] = True
+    return seen
+
+
 def point_cloud_scores(rec_pts: np.ndarray, gt_pts: np.ndarray, gt_faces: np.ndarray,
-                       taus=(1.0, 3.0, 5.0), comp_tau: float = 5.0) -> dict[str, float]:
-    """acc@tau for each tau, comp@comp_tau and the median distance (mm)."""
+                       taus=(1.0, 3.0, 5.0), comp_tau: float = 5.0,
+                       cams: Sequence[SeenCamera] | None = None) -> dict[str, float]:
+    """acc@tau for each tau, comp@comp_tau and the median distance (mm); with `cams` (see
+    seen_samples) also the seen share of the GT surface and of the points, and acc split into
+    points nearest a seen / an unseen part of the surface."""
     from scipy.spatial import cKDTree
 
     samples = surface_samples(gt_pts, gt_faces)
     if len(rec_pts) == 0:
         return {**{f"acc@{t:g}mm": 0.0 for t in taus}, f"comp@{comp_tau:g}mm": 0.0,
                 "median_mm": float("inf"), "n_points": 0}
-    d, _ = cKDTree(samples).query(rec_pts, k=1, workers=-1)
+    d, near = cKDTree(samples).query(rec_pts, k=1, workers=-1)
     back, _ = cKDTree(rec_pts).query(samples, k=1, workers=-1)
     out = {f"acc@{t:g}mm": float(np.mean(d < t)) for t in taus}
     out[f"comp@{comp_tau:g}mm"] = float(np.mean(back < comp_tau))
     out["median_mm"] = float(np.median(d))
     out["n_points"] = int(len(rec_pts))
+    if cams is not None:
+        seen = seen_samples(samples, cams)
+        on_seen = seen[near]
+        out["seen_surface"] = float(seen.mean())
+        out["seen_points"] = float(on_seen.mean())
+        for name, sel in (("seen", on_seen), ("unseen", ~on_seen)):
+            for t in taus:   # nan where no point is on that part
+                out[f"acc_{name}@{t:g}mm"] = float(np.mean(d[sel] < t)) if sel.any() else \
+                    float("nan")
     return out
 
 

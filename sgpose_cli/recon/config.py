@@ -84,6 +84,12 @@ class ReconConfig:
     prune_power: float = -4.0
     prune_mode: str = "peak"       # peak: the max-weight surfel of each candidate pixel;
     #                                  front: SparseGS, every surfel from the first through the peak
+    # interior pruning (not in the paper; docs/reconstruct.md): at these fractions, drop surfels
+    # whose centre lies more than interior_tol x the box diagonal behind the rendered (median
+    # depth) surface in every given view that sees it over the object
+    interior_prune: bool = True
+    interior_at: tuple = (0.3, 0.5, 0.7)
+    interior_tol: float = 0.01
     # after training, hull pruning (not in the paper; docs/reconstruct.md): drop surfels whose
     # centre projects more than this many px outside the full mask of a given view, i.e. into
     # space that view sees empty
@@ -108,6 +114,12 @@ class ReconConfig:
         if any(not 0.0 <= f <= 1.0 for f in self.prune_at):
             out.append(("prune_at", f"must be fractions of the run in [0, 1], got "
                                       f"{list(self.prune_at)}"))
+        if any(not 0.0 <= f <= 1.0 for f in self.interior_at):
+            out.append(("interior_at", f"must be fractions of the run in [0, 1], got "
+                                         f"{list(self.interior_at)}"))
+        if self.interior_tol < 0:
+            out.append(("interior_tol", f"must be >= 0 (a share of the object's size), got "
+                                        f"{self.interior_tol}"))
         if self.hull_margin_px < 0:
             out.append(("hull_margin_px", f"must be >= 0 px, got {self.hull_margin_px} (a "
                                           "negative margin would prune surfels inside the masks)"))

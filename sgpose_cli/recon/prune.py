@@ -68,3 +68,44 @@ def surfels_to_prune(P: Projected, peak_id: np.ndarray, pixels: np.ndarray, widt
         alpha, _, _ = eval_pairs(M, c2d, o, g, px, py)
         power = torch.log((alpha / o[g]).clamp(min=1e-30))   # = -rho/2 below the 0.99 clamp
     return np.unique(g[power > power_thresh].numpy())
+
+
+
+def interior_clearance(means: np.ndarray, cams: list[tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                            np.ndarray, np.ndarray]]
+                       ) -> np.ndarray:
+    """(N,) how far (m) each centre lies behind the rendered surface in the given view where it
+    lies least behind it, over the views where it projects onto the rendered object; -inf where
+    it projects onto it in none. A camera is (K, R, t (m), alpha (h,w), median depth (h,w)); the
+    rendered object is alpha > 0.5, its surface the median depth (integer pixel centres)."""
+    n = len(means)
+    out = np.full(n, np.inf)
+    over_any = np.zeros(n, bool)
+    for K, R, t, alpha, dmed in cams:
+        X = means @ np.asarray(R, float).T + np.asarray(t, float).reshape(3)
+        z = X[:, 2]
+        ok = z > 0
+        u = np.full(n, -1, np.int64)
+        v = np.full(n, -1, np.int64)
+        u[ok] = np.round(K[0, 0] * X[ok, 0] / z[ok] + K[0, 2]).astype(np.int64)
+        v[ok] = np.round(K[1, 1] * X[ok, 1] / z[ok] + K[1, 2]).astype(np.int64)
+        h, w = alpha.shape
+        ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        i = np.flatnonzero(ok)
+        i = i[alpha[v[i], u[i]] > 0.5]
+        over_any[i] = True
+        out[i] = np.minimum(out[i], z[i] - dmed[v[i], u[i]])
+    out[~over_any] = -np.inf
+    return out
+
+
+def interior_surfels(clearance: np.ndarray, tol: float, max_share: float = 1.0) -> np.ndarray:
+    """(N,) bool: centres more than `tol` (m) behind the rendered surface in every view that
+    sees them over the object (interior_clearance); at most max_share of them, deepest first."""
+    doomed = clearance > tol
+    cap = int(max_share * len(clearance))
+    if doomed.sum() > cap:
+        order = np.argsort(-clearance, kind="stable")[:cap]
+        doomed = np.zeros_like(doomed)
+        doomed[order] = True
+    return doomed

@@ -76,9 +76,10 @@ def train_curve(tr: Trainer, path: Path) -> None:
     ax[1].set_ylabel("PSNR in mask, given views (dB)")
     ax[2].plot(it, [r["surfels"] for r in log])
     ax[2].set_ylabel("surfels")
+    colours = {"warp": "r", "floater_prune": "g", "interior_prune": "m"}   # the rest unmarked
     for e in tr.events:
-        if e["event"] in ("warp", "floater_prune"):
-            ax[2].axvline(e["it"], color="r" if e["event"] == "warp" else "g", lw=0.7)
+        if e["event"] in colours:
+            ax[2].axvline(e["it"], color=colours[e["event"]], lw=0.7)
     fig.tight_layout()
     atomic_write_bytes(path, _png(fig))
     plt.close(fig)

@@ -20,7 +20,8 @@ from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
 from sgpose_cli.recon.init import carve_box, cuboid_points, outside_masks
 from sgpose_cli.recon.model import MIN_KEEP, Surfels
-from sgpose_cli.recon.prune import floater_pixels, surfels_to_prune
+from sgpose_cli.recon.prune import (floater_pixels, interior_clearance, interior_surfels,
+                                    surfels_to_prune)
 from sgpose_cli.recon.warp import synthetic_views
 from sgpose_cli.splat.project import project
 from sgpose_cli.splat.rasterize import rasterize_surfels
@@ -177,6 +178,10 @@ class Trainer:
             n = self.prune_floaters()
             self.events.append({"it": it, "event": "floater_prune", "pruned": n,
                                 "surfels": len(m)})
+        if cfg.interior_prune and any(self._in(it, f) for f in cfg.interior_at):
+            n = self.prune_interior()
+            self.events.append({"it": it, "event": "interior_prune", "pruned": n,
+                                "surfels": len(m)})
 
     @torch.no_grad()
     def make_warp_views(self, it: int) -> None:
@@ -219,6 +224,23 @@ class Trainer:
         keep[torch.as_tensor(sorted(doomed))] = False
         m.keep(keep)
         return len(doomed)
+
+    @torch.no_grad()
+    def prune_interior(self, max_share: float = 0.2, min_keep: int = MIN_KEEP) -> int:
+        """Remove the surfels behind the model's own rendered surface in every given view, at
+        most max_share of them per round, the deepest first."""
+        m, cfg = self.model, self.cfg
+        cams = []
+        for v in self.views:
+            out = render(m, v, self.degree(self.it))
+            cams.append((v.K, v.R, v.t, out["alpha"].numpy(), out["depth_median"].numpy()))
+        clear = interior_clearance(m.p["means"].detach().numpy().astype(np.float64), cams)
+        doomed = interior_surfels(clear, cfg.interior_tol * self.size, max_share)
+        n = int(doomed.sum())
+        if not n or len(m) - n < min_keep:
+            return 0
+        m.keep(torch.as_tensor(~doomed))
+        return n
 
     @torch.no_grad()
     def prune_outside_hull(self, min_keep: int = MIN_KEEP) -> int:
