@@ -74,3 +74,20 @@ def test_point_cloud_scores_split_by_seen_surface():
     # the front face, 1/6 of the area, is the seen surface (plus a 2 mm band of each side face)
     assert abs(sc["seen_surface"] - (1 / 6 + 4 * 2 / 600)) < 0.01
     assert "seen_points" not in point_cloud_scores(front, cube.pts, cube.faces)
+
+
+def test_nearest_pixels_rounds_to_pixel_centres_and_drops_the_rest():
+    """Points at known pixels (integer centres) come back exactly; behind the camera or off
+    the image they are not ok and get -1; z is the camera depth."""
+    from sgpose_cli.geometry.camera import nearest_pixels
+    K = np.array([[100.0, 0, 9.5], [0, 50.0, 4.5], [0, 0, 1]])
+    R, t = np.eye(3), np.array([0.0, 0.0, 2.0])
+    # pixel (u, v) at depth z: x = (u - cx) z / fx, y = (v - cy) z / fy, model z = z - 2
+    uv = np.array([[0, 0], [19, 9], [7, 3], [7.4, 3.6]])
+    z = np.array([1.0, 3.0, 2.5, 2.5])
+    pts = np.stack([(uv[:, 0] - 9.5) * z / 100.0, (uv[:, 1] - 4.5) * z / 50.0, z - 2.0], 1)
+    pts = np.concatenate([pts, [[0.0, 0.0, -3.0], [0.2, 0.0, 0.0]]])  # behind; u = 19.5 -> 20
+    ok, u, v, zc = nearest_pixels(pts, K, R, t, 20, 10)
+    assert ok.tolist() == [True] * 4 + [False, False]
+    assert u.tolist() == [0, 19, 7, 7, -1, -1] and v.tolist() == [0, 9, 3, 4, -1, -1]
+    assert np.allclose(zc[:4], z)

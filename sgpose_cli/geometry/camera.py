@@ -17,6 +17,25 @@ def project_pts(pts: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) ->
     return uvw[:, :2] / uvw[:, 2:3]
 
 
+def nearest_pixels(pts: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int,
+                   height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest pixel of each point (N,3) of a width x height image: (ok, u, v, z), where ok
+    marks the points in front of the camera (z > 0) whose pixel lies in the image, u and v are
+    the pixel column and row (-1 for the others) and z the camera depth (the unit of t)."""
+    pc = transform_pts(pts, R, t)
+    z = pc[:, 2]
+    ok = z > 0
+    u = np.full(len(pts), -1, np.int64)
+    v = np.full(len(pts), -1, np.int64)
+    uvw = pc[ok] @ np.asarray(K).T
+    u[ok] = np.round(uvw[:, 0] / uvw[:, 2])
+    v[ok] = np.round(uvw[:, 1] / uvw[:, 2])
+    ok &= (u >= 0) & (v >= 0) & (u < width) & (v < height)
+    u[~ok] = -1
+    v[~ok] = -1
+    return ok, u, v, z
+
+
 def backproject_pixels(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, K: np.ndarray,
                        R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Model-frame points (N, 3) of pixels (xs, ys) at z-depth z (the unit of t)."""

@@ -19,6 +19,8 @@ from typing import Sequence, Tuple
 
 import numpy as np
 
+from sgpose_cli.geometry.camera import nearest_pixels
+
 # (K, R, t mm, visible mask, GT depth mm) of one view; see seen_samples
 SeenCamera = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
@@ -49,19 +51,11 @@ def seen_samples(samples: np.ndarray, cams: Sequence[SeenCamera],
     tol_mm of the GT depth."""
     seen = np.zeros(len(samples), bool)
     for K, R, t, mask, depth in cams:
-        X = samples @ np.asarray(R, float).T + np.asarray(t, float).reshape(3)
-        z = X[:, 2]
-        ok = z > 0
-        u = np.full(len(X), -1, np.int64)
-        v = np.full(len(X), -1, np.int64)
-        u[ok] = np.round(K[0, 0] * X[ok, 0] / z[ok] + K[0, 2]).astype(np.int64)
-        v[ok] = np.round(K[1, 1] * X[ok, 1] / z[ok] + K[1, 2]).astype(np.int64)
         h, w = mask.shape
-        ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ok, u, v, z = nearest_pixels(samples, K, R, t, w, h)
         i = np.flatnonzero(ok)
-        hit = mask[v[i], u[i]] & (depth[v[i], u[i]] > 0) & (np.abs(depth[v[i], u[i]] - z[i])
-                                                             < tol_mm)
-        seen[i[hit]] = True
+        d = depth[v[i], u[i]]
+        seen[i[mask[v[i], u[i]] & (d > 0) & (np.abs(d - z[i]) < tol_mm)]] = True
     return seen
 
 

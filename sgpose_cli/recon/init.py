@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sgpose_cli.geometry.camera import nearest_pixels
 from sgpose_cli.recon.data import View
 
 
@@ -56,14 +57,7 @@ def outside_masks(views: list[View], pts: np.ndarray, margin_px: float = 0.0) ->
     for v in views:
         dist = mask_distance(silhouette(v))
         h, w = dist.shape
-        pc = pts @ v.R.T + v.t
-        front = pc[:, 2] > 0
-        u = np.full(len(pts), -1, np.int64)
-        y = np.full(len(pts), -1, np.int64)
-        uv = pc[front] @ v.K.T
-        u[front] = np.round(uv[:, 0] / uv[:, 2])
-        y[front] = np.round(uv[:, 1] / uv[:, 2])
-        inside = front & (u >= 0) & (y >= 0) & (u < w) & (y < h)
+        inside, u, y, _ = nearest_pixels(pts, v.K, v.R, v.t, w, h)
         far = ~inside
         far[inside] = dist[y[inside], u[inside]] > margin_px
         out |= far

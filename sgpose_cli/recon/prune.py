@@ -8,6 +8,10 @@ dominant surfel sits in front of the surface: the candidate region is diff above
 `percentile` (SparseGS: 80-98 from a dip test; a fixed percentile here). Pruned: the peak
 surfel of each candidate pixel (default), or SparseGS's rule: the surfels from the first
 contributor through the peak whose exponent -rho/2 > power_thresh (-4, i.e. G > e^-4).
+
+Interior pruning (this project's, not the paper's; docs/reconstruct.md "Interior pruning"):
+surfels whose centre lies behind the model's own rendered surface (median depth) in every given
+view that sees it over the object, by more than a tolerance.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from sgpose_cli.geometry.camera import nearest_pixels
 from sgpose_cli.splat.fast import build_pairs_fast
 from sgpose_cli.splat.project import Projected
 from sgpose_cli.splat.reference import eval_pairs
@@ -70,7 +75,6 @@ def surfels_to_prune(P: Projected, peak_id: np.ndarray, pixels: np.ndarray, widt
     return np.unique(g[power > power_thresh].numpy())
 
 
-
 def interior_clearance(means: np.ndarray, cams: list[tuple[np.ndarray, np.ndarray, np.ndarray,
                                                             np.ndarray, np.ndarray]]
                        ) -> np.ndarray:
@@ -78,19 +82,11 @@ def interior_clearance(means: np.ndarray, cams: list[tuple[np.ndarray, np.ndarra
     lies least behind it, over the views where it projects onto the rendered object; -inf where
     it projects onto it in none. A camera is (K, R, t (m), alpha (h,w), median depth (h,w)); the
     rendered object is alpha > 0.5, its surface the median depth (integer pixel centres)."""
-    n = len(means)
-    out = np.full(n, np.inf)
-    over_any = np.zeros(n, bool)
+    out = np.full(len(means), np.inf)
+    over_any = np.zeros(len(means), bool)
     for K, R, t, alpha, dmed in cams:
-        X = means @ np.asarray(R, float).T + np.asarray(t, float).reshape(3)
-        z = X[:, 2]
-        ok = z > 0
-        u = np.full(n, -1, np.int64)
-        v = np.full(n, -1, np.int64)
-        u[ok] = np.round(K[0, 0] * X[ok, 0] / z[ok] + K[0, 2]).astype(np.int64)
-        v[ok] = np.round(K[1, 1] * X[ok, 1] / z[ok] + K[1, 2]).astype(np.int64)
         h, w = alpha.shape
-        ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ok, u, v, z = nearest_pixels(means, K, R, t, w, h)
         i = np.flatnonzero(ok)
         i = i[alpha[v[i], u[i]] > 0.5]
         over_any[i] = True
