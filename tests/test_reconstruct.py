@@ -330,6 +330,8 @@ def test_prune_interior_drops_the_surfel_behind_an_opaque_one():
     tr = _frontal_pair((0.5, 0.52))
     tr.size, tr.cfg.interior_tol = 1.0, 0.01
     assert tr.prune_interior(max_share=0.2, min_keep=1) == 0      # a cap of 0.4 surfels
+    assert tr.prune_interior(max_share=1.0, min_keep=2) == -1     # would leave 1 < 2: refused
+    assert len(tr.model) == 2
     assert tr.prune_interior(max_share=1.0, min_keep=1) == 1
     assert abs(float(tr.model.p["means"][0, 2].detach()) - 0.5) < 1e-9
     tr = _frontal_pair((0.5, 0.505))

@@ -237,9 +237,10 @@ class Trainer:
         clear = interior_clearance(m.p["means"].detach().numpy().astype(np.float64), cams)
         doomed = interior_surfels(clear, cfg.interior_tol * self.size, max_share)
         n = int(doomed.sum())
-        if not n or len(m) - n < min_keep:
-            return 0
-        m.keep(torch.as_tensor(~doomed))
+        if n and len(m) - n < min_keep:
+            return -n   # refused, logged with a negative count as in prune_floaters
+        if n:
+            m.keep(torch.as_tensor(~doomed))
         return n
 
     @torch.no_grad()
