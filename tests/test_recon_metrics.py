@@ -91,3 +91,21 @@ def test_nearest_pixels_rounds_to_pixel_centres_and_drops_the_rest():
     assert ok.tolist() == [True] * 4 + [False, False]
     assert u.tolist() == [0, 19, 7, 7, -1, -1] and v.tolist() == [0, 9, 3, 4, -1, -1]
     assert np.allclose(zc[:4], z)
+
+
+def test_scores_of_several_clouds_equal_their_scores_one_by_one():
+    """One shared GT sample (and seen test) gives each cloud exactly its own scores."""
+    from sgpose_cli.metrics.recon_metrics import point_clouds_scores
+    rng = np.random.default_rng(2)
+    cube = _cube()
+    a = _face(2, -50.5, 200, rng)
+    b = np.concatenate([_face(2, 54.0, 50, rng), _face(0, 51.0, 80, rng)])
+    many = point_clouds_scores({"a": a, "b": b, "none": np.zeros((0, 3))}, cube.pts, cube.faces,
+                               cams=[_camera()])
+    for name, pts in (("a", a), ("b", b), ("none", np.zeros((0, 3)))):
+        one = point_cloud_scores(pts, cube.pts, cube.faces, cams=[_camera()])
+        assert many[name].keys() == one.keys()
+        for k, v in one.items():   # exactly equal; nan (no point on that part) on both sides
+            assert many[name][k] == v or (np.isnan(v) and np.isnan(many[name][k])), k
+    assert np.isnan(many["a"]["acc_unseen@1mm"])
+    assert many["a"]["acc@1mm"] == 1.0 and many["b"]["acc@1mm"] == 0.0

@@ -65,28 +65,41 @@ def point_cloud_scores(rec_pts: np.ndarray, gt_pts: np.ndarray, gt_faces: np.nda
     """acc@tau for each tau, comp@comp_tau and the median distance (mm); with `cams` (see
     seen_samples) also the seen share of the GT surface and of the points, and acc split into
     points nearest a seen / an unseen part of the surface."""
+    return point_clouds_scores({"": rec_pts}, gt_pts, gt_faces, taus, comp_tau, cams)[""]
+
+
+def point_clouds_scores(clouds: dict[str, np.ndarray], gt_pts: np.ndarray, gt_faces: np.ndarray,
+                        taus=(1.0, 3.0, 5.0), comp_tau: float = 5.0,
+                        cams: Sequence[SeenCamera] | None = None) -> dict[str, dict[str, float]]:
+    """point_cloud_scores of several point clouds against one GT surface, which is sampled (and
+    tested for being seen) once for all of them."""
     from scipy.spatial import cKDTree
 
     samples = surface_samples(gt_pts, gt_faces)
-    if len(rec_pts) == 0:
-        return {**{f"acc@{t:g}mm": 0.0 for t in taus}, f"comp@{comp_tau:g}mm": 0.0,
-                "median_mm": float("inf"), "n_points": 0}
-    d, near = cKDTree(samples).query(rec_pts, k=1, workers=-1)
-    back, _ = cKDTree(rec_pts).query(samples, k=1, workers=-1)
-    out = {f"acc@{t:g}mm": float(np.mean(d < t)) for t in taus}
-    out[f"comp@{comp_tau:g}mm"] = float(np.mean(back < comp_tau))
-    out["median_mm"] = float(np.median(d))
-    out["n_points"] = int(len(rec_pts))
-    if cams is not None:
-        seen = seen_samples(samples, cams)
-        on_seen = seen[near]
-        out["seen_surface"] = float(seen.mean())
-        out["seen_points"] = float(on_seen.mean())
-        for name, sel in (("seen", on_seen), ("unseen", ~on_seen)):
-            for t in taus:   # nan where no point is on that part
-                out[f"acc_{name}@{t:g}mm"] = float(np.mean(d[sel] < t)) if sel.any() else \
-                    float("nan")
-    return out
+    tree = cKDTree(samples)
+    seen = seen_samples(samples, cams) if cams is not None else None
+    scores = {}
+    for name, rec_pts in clouds.items():
+        if len(rec_pts) == 0:
+            scores[name] = {**{f"acc@{t:g}mm": 0.0 for t in taus}, f"comp@{comp_tau:g}mm": 0.0,
+                            "median_mm": float("inf"), "n_points": 0}
+            continue
+        d, near = tree.query(rec_pts, k=1, workers=-1)
+        back, _ = cKDTree(rec_pts).query(samples, k=1, workers=-1)
+        out = {f"acc@{t:g}mm": float(np.mean(d < t)) for t in taus}
+        out[f"comp@{comp_tau:g}mm"] = float(np.mean(back < comp_tau))
+        out["median_mm"] = float(np.median(d))
+        out["n_points"] = int(len(rec_pts))
+        if seen is not None:
+            on_seen = seen[near]
+            out["seen_surface"] = float(seen.mean())
+            out["seen_points"] = float(on_seen.mean())
+            for part, sel in (("seen", on_seen), ("unseen", ~on_seen)):
+                for t in taus:   # nan where no point is on that part
+                    out[f"acc_{part}@{t:g}mm"] = (float(np.mean(d[sel] < t)) if sel.any()
+                                                  else float("nan"))
+        scores[name] = out
+    return scores
 
 
 def mask_iou(pred: np.ndarray, gt: np.ndarray, ignore: np.ndarray | None = None) -> float:

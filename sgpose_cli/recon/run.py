@@ -64,17 +64,16 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig, eval_model: Path | N
                **heldout_scores(tr, held)}
     if eval_model is not None:  # the GT mesh, read for scoring only
         from sgpose_cli.bop.io import load_ply
-        from sgpose_cli.metrics.recon_metrics import point_cloud_scores
+        from sgpose_cli.metrics.recon_metrics import point_clouds_scores
         gt = load_ply(eval_model)
         keep = splat.opacities >= 0.5
         from sgpose_cli.meshrender.render import render_meshes
         gt_depths = [render_meshes([gt], [(v.R, v.t * 1000.0)], v.K, v.mask.shape[1],
                                    v.mask.shape[0], maps=("depth",))["depth"] for v in views]
         cams = [(v.K, v.R, v.t * 1000.0, v.mask.astype(bool), d) for v, d in zip(views, gt_depths)]
-        metrics["pointcloud"] = point_cloud_scores(splat.means[keep], gt.pts, gt.faces,
-                                                   cams=cams)
-        metrics["surface"] = point_cloud_scores(surface_points(tr, views), gt.pts, gt.faces,
-                                                cams=cams)
+        metrics.update(point_clouds_scores({"pointcloud": splat.means[keep],
+                                            "surface": surface_points(tr, views)},
+                                           gt.pts, gt.faces, cams=cams))
         metrics["depth_vs_gt"] = depth_error_report(tr, views, gt_depths,
                                                     out_dir / "depth_error.png")
         metrics["eval_model"] = str(eval_model)
