@@ -2,7 +2,7 @@
 PyTorch pair-list reference and the compiled (numba) path, in the same run, on 2 threads; the
 last column is the numba path with fresh work buffers on every call (no pool, fast._buffer).
 
-Scene (../shared/reference/cpu-performance-measurements.md section 1): surfels on a bumpy unit
+Scene (as in docs/rasterizer.md): surfels on a bumpy unit
 sphere seen from 3.5 units with f = 1.4 W; "surface" = tangent surfels of 2-6 px 3-sigma radius,
 opacity 0.5-1; "init" = random positions in the unit ball, random orientations, ~15 px, opacity
 0.1 (2DGS's initial opacity). Loss: L1(rgb) + 100 distortion + 0.05 (1 - normal . normal from

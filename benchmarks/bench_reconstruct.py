@@ -3,8 +3,9 @@
 
 Each reconstruction is a `sgpose reconstruct` subprocess (its own peak RSS); masks come from
 `sgpose masks --out` (a mirror of the read-only dataset). The GT meshes are read only for the
-accuracy / completeness columns. Baseline bar (../shared/reference/lmo-baseline-fit.md, plain
-surfel fit on the driller, 8 min): acc 0.10 / 0.55 / 0.77 at 1 / 3 / 5 mm. The last three
+accuracy / completeness columns. Baseline bar (a plain
+surfel fit on the driller measured before this project's reconstruct, 8 min): acc 0.10 / 0.55 /
+0.77 at 1 / 3 / 5 mm. The last three
 columns score the rendered surface (median-depth pixels of the given views, back-projected).
 The simple baseline measured in the same run is the visual hull of the same 10 masks (surface of
 2 mm voxels, scored like the surfel centres): what the silhouettes alone give, in seconds.
@@ -76,7 +77,8 @@ def hull_scores(ws: Path, obj: int) -> dict:
 
     cfg = preset("cpu")
     doc = json.loads((ws / "views" / f"obj_{obj:06d}" / "views.json").read_text())
-    views = [load_view(Path(doc["dataset"]), r, cfg.resolution, cfg.crop_pad, cfg.min_resolution)
+    d = cfg.data
+    views = [load_view(Path(doc["dataset"]), r, d.resolution, d.crop_pad, d.min_resolution)
              for r in doc["selected"]]
     gt = load_ply(LMO / "models" / f"obj_{obj:06d}.ply")
     return point_cloud_scores(visual_hull_surface(views, 0.002) * 1000.0, gt.pts, gt.faces)

@@ -1,4 +1,4 @@
-"""Error types that map to the CLI's exit codes (1 runtime, 3 invalid input data)."""
+"""Error types that map to the CLI's exit codes (1 runtime, 2 usage, 3 invalid input data)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,13 @@ class SgposeError(Exception):
     """A runtime failure that the CLI reports in one line with exit code 1."""
 
     exit_code = 1
+
+
+class UsageError(SgposeError):
+    """A bad command-line value found after parsing (an option the config checks refuse):
+    exit code 2, like click's own usage errors."""
+
+    exit_code = 2
 
 
 class InvalidInputError(SgposeError):

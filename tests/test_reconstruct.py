@@ -9,9 +9,11 @@ import pytest
 import torch
 
 from sgpose_cli.bop import io
-from sgpose_cli.recon.config import ReconConfig
+from sgpose_cli.recon.config import recon_config
+from sgpose_cli.steps.config import flat_values
 from sgpose_cli.recon.data import load_view
 from sgpose_cli.recon.init import carve_box
+from sgpose_cli.recon import prune_passes
 from sgpose_cli.recon.trainer import Trainer
 from sgpose_cli.recon.warp import forward_warp
 
@@ -106,7 +108,7 @@ def test_zero_perturbation_warp_reproduces_the_image():
 
 def test_schedule_switches_terms_at_fractions(mug_views):
     ws, doc = mug_views
-    cfg = ReconConfig(iterations=300, resolution=32, checkpoint_every=10 ** 6, log_every=1,
+    cfg = recon_config(iterations=300, resolution=32, checkpoint_every=10 ** 6, log_every=1,
                       densify_every=50, warp_at=4999 / 30000, warp_until=0.8)
     tr = Trainer(_views(doc, res=32), cfg)
     tr.train()
@@ -120,14 +122,14 @@ def test_schedule_switches_terms_at_fractions(mug_views):
     share = np.mean([r["warp"] for r in tr.log if 50 < r["it"] <= 240])
     assert 0.25 < share < 0.55   # warp_share 0.4 of the iterations in the warp span
     prunes = [e["it"] for e in tr.events if e["event"] == "floater_prune"]
-    assert prunes == [cfg.at(f) for f in cfg.prune_at]
+    assert prunes == [cfg.at(f) for f in cfg.pruning.prune_at]
 
 
 def test_warp_views_can_stay_out_of_densification(mug_views, monkeypatch):
     """warp_densify = false: only the given views add to the densification statistics."""
     from sgpose_cli.recon.model import Surfels
     ws, doc = mug_views
-    cfg = ReconConfig(iterations=120, resolution=32, checkpoint_every=10 ** 6, log_every=1,
+    cfg = recon_config(iterations=120, resolution=32, checkpoint_every=10 ** 6, log_every=1,
                       densify_every=50, warp_at=0.25, warp_densify=False, prune=False)
     calls = []
     orig = Surfels.add_stats
@@ -141,7 +143,7 @@ def test_warp_views_can_stay_out_of_densification(mug_views, monkeypatch):
 def test_warp_depth_tolerance_drops_unsure_pixels(mug_views, monkeypatch):
     """warp_depth_tol keeps only pixels whose alpha and peak depths agree: a tighter tolerance
     hands a strict subset of the rendered-depth pixels to the warp, which still makes views."""
-    import sgpose_cli.recon.trainer as trainer_mod
+    import sgpose_cli.recon.warp as trainer_mod
     ws, doc = mug_views
     orig = trainer_mod.synthetic_views
     seen: dict[float, list] = {}
@@ -150,7 +152,7 @@ def test_warp_depth_tolerance_drops_unsure_pixels(mug_views, monkeypatch):
         monkeypatch.setattr(trainer_mod, "synthetic_views",
                             lambda v, depth, *a, _s=seen[tol]: (_s.append(depth > 0),
                                                                 orig(v, depth, *a))[1])
-        cfg = ReconConfig(iterations=60, resolution=32, checkpoint_every=10 ** 6,
+        cfg = recon_config(iterations=60, resolution=32, checkpoint_every=10 ** 6,
                           warp_at=1.0, warp_depth_tol=tol, prune=False)
         tr = Trainer(_views(doc, res=32), cfg)
         tr.train()
@@ -172,12 +174,12 @@ def test_tiny_fit_raises_heldout_psnr_and_accuracy(mug_views, example_root):
     from sgpose_cli.metrics.recon_metrics import point_cloud_scores
     ws, doc = mug_views
     torch.manual_seed(0)
-    cfg = ReconConfig(iterations=500, resolution=48, checkpoint_every=10 ** 6)
+    cfg = recon_config(iterations=500, resolution=48, checkpoint_every=10 ** 6)
     tr = Trainer(_views(doc, res=48), cfg)
     held = [load_view(Path(doc["dataset"]), r, 48, 0.15) for r in heldout_records(doc)][:5]
-    before = heldout_scores(tr, held)
+    before = heldout_scores(tr.model, tr.degree(), held)
     tr.train()
-    after = heldout_scores(tr, held)
+    after = heldout_scores(tr.model, tr.degree(), held)
     assert after["heldout_psnr"] > before["heldout_psnr"] + 3.0, (before, after)
     assert after["heldout_mask_iou"] > 0.75
     gt = io.load_ply(example_root / "models/obj_000001.ply")
@@ -188,7 +190,7 @@ def test_tiny_fit_raises_heldout_psnr_and_accuracy(mug_views, example_root):
 
 def test_resume_after_interrupt_is_bit_exact(mug_views, tmp_path):
     ws, doc = mug_views
-    cfg = ReconConfig(iterations=60, resolution=32, checkpoint_every=20, densify_every=20)
+    cfg = recon_config(iterations=60, resolution=32, checkpoint_every=20, densify_every=20)
     ref = Trainer(_views(doc, res=32), cfg)
     ref.train()
 
@@ -255,7 +257,7 @@ def _frontal_pair(depths=(0.5, 0.52)):
     from sgpose_cli.recon.data import View
     from sgpose_cli.recon.model import Surfels
     n = len(depths)
-    cfg = ReconConfig(iterations=1, hidden_weight_px=0.1)
+    cfg = recon_config(iterations=1, hidden_weight_px=0.1)
     K = np.array([[40.0, 0, 15.5], [0, 40.0, 15.5], [0, 0, 1]])
     def view(R):  # a camera looking at (0, 0, 0.5) m
         t = np.array([0, 0, 0.5]) - R @ np.array([0, 0, 0.5])
@@ -277,9 +279,9 @@ def test_view_weights_equal_the_blend_weights_and_hidden_surfels_go():
     (front: sum a_f, behind it: sum (1 - a_f) a_b) and add up to the rendered alpha; with a
     threshold between the two, the back surfel is pruned and the front one stays."""
     from sgpose_cli.recon.model import Surfels
-    from sgpose_cli.recon.trainer import render
+    from sgpose_cli.recon.render import render
     tr = _frontal_pair()
-    W = tr.view_weights()
+    W = prune_passes.view_weights(tr.model, tr.views)
     assert W.shape == (2, 2)
     for k, v in enumerate(tr.views):
         both = float(render(tr.model, v, 0)["alpha"].detach().sum())
@@ -291,8 +293,8 @@ def test_view_weights_equal_the_blend_weights_and_hidden_surfels_go():
         assert abs(float(W[0, k]) - want[0]) < 1e-3 * want[0]
         assert abs(float(W[1, k]) - want[1]) < 1e-3 * want[0]
         assert abs(float(W[:, k].sum()) - both) < 1e-3 * both
-    tr.cfg.hidden_weight_px = 0.5 * float(W[1].max() + W[0].max())
-    assert tr.prune_hidden(min_keep=1) == 1
+    tr.cfg.pruning.hidden_weight_px = 0.5 * float(W[1].max() + W[0].max())
+    assert prune_passes.prune_hidden(tr.model, tr.views, tr.cfg, min_keep=1) == 1
     assert len(tr.model) == 1 and abs(float(tr.model.p["means"][0, 2].detach()) - 0.5) < 1e-9
 
 
@@ -328,15 +330,19 @@ def test_prune_interior_drops_the_surfel_behind_an_opaque_one():
     """Of two fronto-parallel surfels 2 cm apart, the back one is behind the rendered surface
     in both views and goes; 5 mm apart (under the 1 cm tolerance) both stay."""
     tr = _frontal_pair((0.5, 0.52))
-    tr.size, tr.cfg.interior_tol = 1.0, 0.01
-    assert tr.prune_interior(max_share=0.2, min_keep=1) == 0      # a cap of 0.4 surfels
-    assert tr.prune_interior(max_share=1.0, min_keep=2) == -1     # would leave 1 < 2: refused
+    tr.size, tr.cfg.pruning.interior_tol = 1.0, 0.01
+    assert prune_passes.prune_interior(tr.model, tr.views, tr.cfg, 0, tr.size,
+                                       max_share=0.2, min_keep=1) == 0      # cap: 0.4 surfels
+    assert prune_passes.prune_interior(tr.model, tr.views, tr.cfg, 0, tr.size,
+                                       max_share=1.0, min_keep=2) == -1     # 1 < 2: refused
     assert len(tr.model) == 2
-    assert tr.prune_interior(max_share=1.0, min_keep=1) == 1
+    assert prune_passes.prune_interior(tr.model, tr.views, tr.cfg, 0, tr.size,
+                                       max_share=1.0, min_keep=1) == 1
     assert abs(float(tr.model.p["means"][0, 2].detach()) - 0.5) < 1e-9
     tr = _frontal_pair((0.5, 0.505))
-    tr.size, tr.cfg.interior_tol = 1.0, 0.01
-    assert tr.prune_interior(max_share=1.0, min_keep=1) == 0 and len(tr.model) == 2
+    tr.size, tr.cfg.pruning.interior_tol = 1.0, 0.01
+    assert prune_passes.prune_interior(tr.model, tr.views, tr.cfg, 0, tr.size,
+                                       max_share=1.0, min_keep=1) == 0 and len(tr.model) == 2
 
 
 def test_surface_points_lie_on_the_rendered_plane():
@@ -344,7 +350,7 @@ def test_surface_points_lie_on_the_rendered_plane():
     plane (mm, model frame)."""
     from sgpose_cli.recon.report import surface_points
     tr = _frontal_pair(depths=(0.5,))
-    P = surface_points(tr, tr.views[:1])
+    P = surface_points(tr.model, tr.degree(), tr.views[:1])
     assert len(P) > 50
     assert np.abs(P[:, 2] - 500.0).max() < 1e-2
 
@@ -352,11 +358,11 @@ def test_surface_points_lie_on_the_rendered_plane():
 def test_depth_error_report_against_a_shifted_reference(mug_views, tmp_path):
     """Reference = rendered median depth + 2 mm: signed median -2 mm, all within 3 mm, none
     within 1 mm; pixels without a reference are left out; the sheet is a readable PNG."""
-    from sgpose_cli.recon.report import depth_error_report
-    from sgpose_cli.recon.trainer import render
+    from sgpose_cli.metrics.recon_eval import depth_error_report
+    from sgpose_cli.recon.render import render
     ws, doc = mug_views
     views = _views(doc, res=32)[:3]
-    tr = Trainer(views, ReconConfig(iterations=10, resolution=32))
+    tr = Trainer(views, recon_config(iterations=10, resolution=32))
     refs, n = [], 0
     for v in views:
         with torch.no_grad():
@@ -366,7 +372,7 @@ def test_depth_error_report_against_a_shifted_reference(mug_views, tmp_path):
         g[: g.shape[0] // 2] = 0.0          # no reference in the top half
         refs.append(g)
         n += int(((out["alpha"].numpy() > 0.5) & v.mask & (g > 0)).sum())
-    s = depth_error_report(tr, views, refs, tmp_path / "e.png")
+    s = depth_error_report(tr.model, tr.degree(), views, refs, tmp_path / "e.png")
     assert s["pixels"] == n > 0
     assert abs(s["median_signed_mm"] + 2.0) < 1e-3 and abs(s["median_abs_mm"] - 2.0) < 1e-3
     assert s["within_1mm"] == 0.0 and s["within_3mm"] == 1.0
@@ -390,17 +396,16 @@ def test_config_that_would_switch_warping_off_is_refused(run_cli, mug_views, mon
     assert res.code == 3 and "SGPOSE_RECONSTRUCT_GEO_FROM" in res.err
     after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} if out.is_dir() else {}
     assert after == before                    # nothing already written is touched
-    assert ReconConfig(warp=False, warp_until=0.1).problems() == []
-    assert [k for k, _ in ReconConfig(hull_margin_px=-1.0).problems()] == ["hull_margin_px"]
+    assert recon_config(warp=False, warp_until=0.1).problems() == []
+    assert [k for k, _ in recon_config(hull_margin_px=-1.0).problems()] == ["hull_margin_px"]
 
 
 def test_size_split_halves_wide_surfels_without_gradient():
     """split_size_frac: surfels wider than the cut split into two children (sigma / 1.6) even
     with no screen-space gradient; narrow ones are left alone."""
-    from dataclasses import replace as dataclasses_replace
-
     from sgpose_cli.recon.model import Surfels
-    cfg = ReconConfig(split_size_frac=0.01, prune_opacity=0.0)
+    from sgpose_cli.steps.config import with_values
+    cfg = recon_config(split_size_frac=0.01, prune_opacity=0.0)
     n = 300
     sig = torch.where(torch.arange(n) < 100, 0.02, 0.002)     # box diagonal 1 m: cut 0.01
     params = {"means": torch.zeros(n, 3), "quats": torch.tensor([[1.0, 0, 0, 0]] * n),
@@ -415,7 +420,7 @@ def test_size_split_halves_wide_surfels_without_gradient():
     assert torch.allclose(torch.sort(s).values[-200:], torch.full((200,), 0.02 / 1.6))
     assert int((s < 0.003).sum()) == 200
     # at the surfel cap only the widest split, the rest wait for room
-    capped = dataclasses_replace(cfg, max_surfels=n + 40)
+    capped = with_values(cfg, {"max_surfels": n + 40})
     w0 = torch.linspace(0.011, 0.03, n)                          # every one over the cut
     params["log_scales"] = torch.log(w0)[:, None].repeat(1, 2)
     m = Surfels(params, capped, extent=1.0)
@@ -493,7 +498,7 @@ def test_hull_pruning_drops_centres_in_seen_free_space(mug_views):
     from sgpose_cli.recon.model import Surfels
     ws, doc = mug_views
     views = _views(doc, res=32)
-    cfg = ReconConfig(iterations=40, resolution=32, checkpoint_every=10 ** 6, densify_every=50,
+    cfg = recon_config(iterations=40, resolution=32, checkpoint_every=10 ** 6, densify_every=50,
                       warp=False, prune=False)
     tr = Trainer(views, cfg)
     c = ray_centre(views)
@@ -505,13 +510,13 @@ def test_hull_pruning_drops_centres_in_seen_free_space(mug_views):
               "logit_opacity": torch.full((2,), 2.0),
               "sh0": torch.zeros(2, 1, 3), "shN": torch.zeros(2, 3, 3)}
     tr.model = Surfels(params, cfg, extent=1.0)
-    assert tr.prune_outside_hull(min_keep=1) == 1
+    assert prune_passes.prune_outside_hull(tr.model, tr.views, tr.cfg, min_keep=1) == 1
     assert np.allclose(tr.model.p["means"].detach().numpy()[0], c, atol=1e-6)
-    import dataclasses
-    off_cfg = dataclasses.replace(cfg, hull_prune=False)
+    off_cfg = recon_config(**{**flat_values(cfg), "hull_prune": False})
     tr.cfg = off_cfg
     tr.model = Surfels(params, off_cfg, extent=1.0)
-    assert tr.prune_outside_hull(min_keep=1) == 0 and len(tr.model) == 2
+    assert prune_passes.prune_outside_hull(tr.model, tr.views, tr.cfg, min_keep=1) == 0
+    assert len(tr.model) == 2
     tr2 = Trainer(views, cfg)
     tr2.train()
     its = [e["it"] for e in tr2.events if e["event"] == "hull_prune"]

@@ -133,6 +133,12 @@ def test_config_precedence_cli_env_toml_defaults(tmp_path, monkeypatch):
     assert c.min_visib == 1.0 and isinstance(c.min_visib, float)
 
 
+def _lists(d: dict) -> dict:
+    """Tuples as TOML reads them back (lists), through nested config groups."""
+    return {k: _lists(v) if isinstance(v, dict) else list(v) if isinstance(v, tuple) else v
+            for k, v in d.items()}
+
+
 def test_templates_match_code_defaults(tmp_path):
     """templates/*.toml document exactly the defaults the code uses."""
     import dataclasses
@@ -148,8 +154,7 @@ def test_templates_match_code_defaults(tmp_path):
                       ("make-example", ExampleConfig()), ("reconstruct", preset("cpu")),
                       ("reconstruct-gpu", preset("gpu"))]:
         data = tomllib.loads((root / f"{step}.toml").read_text())[step]
-        want = {k: list(v) if isinstance(v, tuple) else v
-                for k, v in dataclasses.asdict(cfg).items()}
+        want = _lists(dataclasses.asdict(cfg))
         assert data == want, step
     # and each template, copied into a workspace, passes the type checks of resolve()
     for step, cfg in [("select-views", SelectViewsConfig()), ("masks", MasksConfig()),

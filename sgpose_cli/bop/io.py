@@ -1,7 +1,7 @@
 """Read and write BOP files with bop_toolkit's exact keys, units (mm) and JSON style.
 
-Reference: ../shared/reference/bop-format-and-cli.md section 1 (bop_toolkit `inout.py`,
-`docs/bop_datasets_format.md`). Rotations are row-major 3x3, translations are mm (3x1).
+Reference: bop_toolkit `bop_toolkit_lib/inout.py` and `docs/bop_datasets_format.md`.
+Rotations are row-major 3x3, translations are mm (3x1).
 Every loader validates what it reads and raises `InvalidInputError` naming the file and key.
 """
 

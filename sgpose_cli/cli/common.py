@@ -59,6 +59,43 @@ def make_progress(app: AppContext, as_json: bool) -> Progress:
                     disable=as_json or app.quiet or not app.console.is_terminal)
 
 
+class ProgressBars:
+    """A pipeline progress callback (task, completed, total, status) drawing one rich bar per
+    task; use as a context manager around the step."""
+
+    def __init__(self, app: AppContext, as_json: bool):
+        self.bars = make_progress(app, as_json)
+        self.tasks: dict[str, Any] = {}
+
+    def __call__(self, task: str, completed: int, total: int, status: str) -> None:
+        if task not in self.tasks:
+            self.tasks[task] = self.bars.add_task(task, total=total, status="")
+        self.bars.update(self.tasks[task], completed=completed, status=status)
+
+    def __enter__(self) -> "ProgressBars":
+        self.bars.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.bars.__exit__(*exc)
+
+
+def step_flags(force: bool, dry_run: bool, checksum: bool):
+    """The pipeline's StepFlags of the shared step options."""
+    from sgpose_cli.pipeline.common import StepFlags
+
+    return StepFlags(force=force, dry_run=dry_run, checksum=checksum)
+
+
+def echo_info(results: list[UnitResult]) -> None:
+    """Each unit's reported figures on one line (floats to 3 decimals)."""
+    for r in results:
+        if r.info:
+            click.echo("  " + r.unit + ": " + ", ".join(
+                f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                for k, v in r.info.items()))
+
+
 def report(app: AppContext, step: str, results: list[UnitResult], as_json: bool, t0: float,
            outputs: dict[str, Any] | None = None, human: Callable[[], None] | None = None,
            dry_run: bool = False) -> None:

@@ -1,8 +1,8 @@
 """Per-instance full masks, visible masks and `scene_gt_info` entries from meshes at GT poses.
 
-Keys and quirks follow bop_toolkit `scripts/calc_gt_info.py` (reference bop-format-and-cli.md
-1.5): the full silhouette is rendered on the 3x canvas; bboxes are [x, y, w, h] with w = max - min
-and both are [-1, -1, -1, -1] when no pixel is visible. Visibility comes from the instance-id
+Keys and quirks follow bop_toolkit `scripts/calc_gt_info.py` and `docs/bop_datasets_format.md`:
+the full silhouette is rendered on the 3x canvas; bboxes are [x, y, w, h] with w = max - min and
+both are [-1, -1, -1, -1] when no pixel is visible. Visibility comes from the instance-id
 z-buffer of the modelled objects (exact, no depth-delta test); unmodelled occluders in real
 images are not seen, so a dataset's stored `visib_fract` (from real depth) stays the truth.
 """

@@ -1,7 +1,7 @@
 """Score pose estimates against BOP ground truth as bop_toolkit does (BOP19 and literature).
 
-Pipeline (bop_toolkit `eval_calc_errors.py` + `eval_calc_scores.py`, reference
-pose-and-metrics.md section 2):
+Pipeline (bop_toolkit `scripts/eval_calc_errors.py` + `scripts/eval_calc_scores.py`,
+`bop_toolkit_lib/pose_matching.py`, `score.py`):
 1. Targets: `test_targets_bop19.json` entries (or every GT instance when there is none).
 2. For each target (scene, image, object) the top `inst_count` estimates by score (stable sort,
    so ties keep file order); errors of each against every GT instance of that object.
@@ -176,6 +176,48 @@ def recalls(matched: set[tuple[int, int, int]], valid: dict[tuple[int, int], lis
     return pooled, {o: tp[o] / tot[o] for o in sorted(tot)}
 
 
+AD_CURVE = [round(0.02 * k, 2) for k in range(1, 26)]   # ADD(S) thresholds (x diameter)
+PROJ_CURVE = [float(k) for k in range(1, 21)]              # Proj thresholds (px)
+SUMMARY_KEYS = ["mssd", "mspd", "add_s_0.1d", "proj_5px", "re_te_5deg_5cm"]
+
+
+def _curve(records: list[dict], valid, gt, err_fn, ths: list) -> dict[str, Any]:
+    """Pooled and per-object recall at each threshold (a threshold may be a list: RE/TE)."""
+    per_th = [recalls(match(records, valid, err_fn, th if isinstance(th, list) else [th]),
+                      valid, gt) for th in ths]
+    obj_ids = sorted(per_th[0][1])
+    return {"thresholds": ths, "recall": [p for p, _ in per_th],
+            "per_object": {o: [po[o] for _, po in per_th] for o in obj_ids}}
+
+
+def _tables(curves: dict[str, dict], vsd: tuple[float, dict] | None
+            ) -> tuple[dict[int, dict], dict[str, Any]]:
+    """Per-object scores and the summary (pooled, mean over objects, BOP19 AR with VSD)."""
+    i01, i5 = AD_CURVE.index(0.1), PROJ_CURVE.index(5.0)
+    c = curves
+    per_object = {o: {**({"vsd": vsd[1][o]} if vsd is not None else {}),
+                      "mssd": float(np.mean(c["mssd"]["per_object"][o])),
+                      "mspd": float(np.mean(c["mspd"]["per_object"][o])),
+                      "add_s_0.1d": c["add_s"]["per_object"][o][i01],
+                      "proj_5px": c["proj"]["per_object"][o][i5],
+                      "re_te_5deg_5cm": c["rete"]["per_object"][o][0]}
+                  for o in sorted(c["mssd"]["per_object"])}
+    keys = (["vsd"] if vsd is not None else []) + SUMMARY_KEYS
+    summary = {
+        **({"vsd": vsd[0]} if vsd is not None else {}),
+        "mssd": float(np.mean(c["mssd"]["recall"])),
+        "mspd": float(np.mean(c["mspd"]["recall"])),
+        "add_s_0.1d": c["add_s"]["recall"][i01],
+        "proj_5px": c["proj"]["recall"][i5],
+        "re_te_5deg_5cm": c["rete"]["recall"][0],
+        "mean_over_objects": {k: float(np.mean([v[k] for v in per_object.values()]))
+                              if per_object else 0.0 for k in keys},
+    }
+    if vsd is not None:  # BOP19 AR = mean of AR_VSD, AR_MSSD, AR_MSPD
+        summary["bop19_ar"] = float(np.mean([vsd[0], summary["mssd"], summary["mspd"]]))
+    return per_object, summary
+
+
 def score(ests: list[dict[str, Any]], targets: list[dict[str, int]],
           gt: dict[tuple[int, int], GTImage], objects: dict[int, ObjectData], im_width: int,
           add_vsd=None) -> dict[str, Any]:
@@ -192,61 +234,25 @@ def score(ests: list[dict[str, Any]], targets: list[dict[str, int]],
     diam = {o: d.diameter for o, d in objects.items()}
     w_fac = 640.0 / float(im_width)
     curves: dict[str, dict[str, Any]] = {}
-
-    def run(name: str, err_fn, th_list: list[float], raw_ths: list[float]) -> dict[str, Any]:
-        per_th = []
-        for th in th_list:
-            pooled, per_obj = recalls(match(records, valid, err_fn, [th] if not
-                                            isinstance(th, list) else th), valid, gt)
-            per_th.append((pooled, per_obj))
-        obj_ids = sorted(per_th[0][1])
-        res = {"thresholds": raw_ths,
-               "recall": [p for p, _ in per_th],
-               "per_object": {o: [po[o] for _, po in per_th] for o in obj_ids}}
-        curves[name] = res
-        return res
-
-    mssd = run("mssd", lambda r: [r["mssd"] / diam[r["obj_id"]]], MSSD_THS, MSSD_THS)
-    vsd_ar = None
+    curves["mssd"] = _curve(records, valid, gt, lambda r: [r["mssd"] / diam[r["obj_id"]]],
+                            MSSD_THS)
+    vsd = None
     if records and "vsd" in records[0]:
         # AR_VSD: mean recall over every (tau, theta), theta = 0.05 ... 0.50 (eval_bop19_pose).
-        per_tau = [run(f"vsd_tau{i}", lambda r, i=i: [r["vsd"][i]], MSSD_THS, MSSD_THS)
-                   for i in range(len(records[0]["vsd"]))]
-        vsd_ar = float(np.mean([c["recall"] for c in per_tau]))
-        vsd_obj = {o: float(np.mean([c["per_object"][o] for c in per_tau]))
-                   for o in per_tau[0]["per_object"]}
-    mspd = run("mspd", lambda r: [r["mspd"] * w_fac], MSPD_THS, MSPD_THS)
-    ad_curve = [round(0.02 * k, 2) for k in range(1, 26)]
-    ad = run("add_s", lambda r: [r["ad"] / diam[r["obj_id"]]], ad_curve, ad_curve)
-    pj_curve = [float(k) for k in range(1, 21)]
-    pj = run("proj", lambda r: [r["proj"]], pj_curve, pj_curve)
-    rete = run("rete", lambda r: [r["re"], r["te"]], [[5.0, 50.0]], [[5.0, 50.0]])
-    i01 = ad_curve.index(0.1)
-    i5 = pj_curve.index(5.0)
-    obj_ids = sorted(mssd["per_object"])
-
-    def mean_obj(vals: dict[int, float]) -> float:
-        return float(np.mean(list(vals.values()))) if vals else 0.0
-
-    per_object = {o: {**({"vsd": vsd_obj[o]} if vsd_ar is not None else {}),
-                      "mssd": float(np.mean(mssd["per_object"][o])),
-                      "mspd": float(np.mean(mspd["per_object"][o])),
-                      "add_s_0.1d": ad["per_object"][o][i01],
-                      "proj_5px": pj["per_object"][o][i5],
-                      "re_te_5deg_5cm": rete["per_object"][o][0]} for o in obj_ids}
-    summary = {
-        **({"vsd": vsd_ar} if vsd_ar is not None else {}),
-        "mssd": float(np.mean(mssd["recall"])),
-        "mspd": float(np.mean(mspd["recall"])),
-        "add_s_0.1d": ad["recall"][i01],
-        "proj_5px": pj["recall"][i5],
-        "re_te_5deg_5cm": rete["recall"][0],
-        "mean_over_objects": {k: mean_obj({o: per_object[o][k] for o in obj_ids})
-                              for k in (["vsd"] if vsd_ar is not None else [])
-                              + ["mssd", "mspd", "add_s_0.1d", "proj_5px", "re_te_5deg_5cm"]},
-    }
-    if vsd_ar is not None:  # BOP19 AR = mean of AR_VSD, AR_MSSD, AR_MSPD
-        summary["bop19_ar"] = float(np.mean([vsd_ar, summary["mssd"], summary["mspd"]]))
+        per_tau = []
+        for i in range(len(records[0]["vsd"])):
+            curves[f"vsd_tau{i}"] = _curve(records, valid, gt, lambda r, i=i: [r["vsd"][i]],
+                                           MSSD_THS)
+            per_tau.append(curves[f"vsd_tau{i}"])
+        vsd = (float(np.mean([c["recall"] for c in per_tau])),
+               {o: float(np.mean([c["per_object"][o] for c in per_tau]))
+                for o in per_tau[0]["per_object"]})
+    curves["mspd"] = _curve(records, valid, gt, lambda r: [r["mspd"] * w_fac], MSPD_THS)
+    curves["add_s"] = _curve(records, valid, gt, lambda r: [r["ad"] / diam[r["obj_id"]]],
+                             AD_CURVE)
+    curves["proj"] = _curve(records, valid, gt, lambda r: [r["proj"]], PROJ_CURVE)
+    curves["rete"] = _curve(records, valid, gt, lambda r: [r["re"], r["te"]], [[5.0, 50.0]])
+    per_object, summary = _tables(curves, vsd)
     n_valid = sum(sum(m) for m in valid.values())
     return {"summary": summary, "per_object": per_object, "curves": curves,
             "records": records, "n_targets": n_valid, "n_estimates": len(ests)}

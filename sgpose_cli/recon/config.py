@@ -1,17 +1,186 @@
-"""Reconstruction config: every milestone is a fraction of the total iterations, so the 30k GPU
-schedule of 2DGS/SGPose and the short CPU preset keep the same shape.
+"""Reconstruction config: nested groups (data, seeding, optim, loss, warping, densify, pruning),
+every milestone a fraction of the total iterations, so the 30k GPU schedule of 2DGS / SGPose and
+the short CPU preset keep the same shape.
 
-Constants: paper (../shared/paper/sgpose.tex, "Implementation details": 4,096-point cuboid,
-lambda1 = 1e4 from 3,000, lambda2 = 0.005 from 7,000, warping at 4,999 with 2 views per view
-and a 40 % share, rot N(0, 15 deg) capped at 45 deg, t N(0, (0.01, 0.01, 0.05)) m);
-2DGS defaults (reconstruction-2dgs.md section 3: learning rates, densification, opacity reset).
+Constants: the SGPose paper, "Implementation details" (4,096-point cuboid, lambda1 = 1e4 from
+3,000, lambda2 = 0.005 from 7,000, warping at 4,999 with 2 views per view and a 40 % share,
+rotation N(0, 15 deg) capped at 45 deg, translation N(0, (0.01, 0.01, 0.05)) m); 2DGS
+`arguments/__init__.py` (OptimizationParams: learning rates, densification, opacity reset).
+
+Leaf names are unique across groups: they are the keys of `sgpose.toml` (`[reconstruct]`, or a
+group's sub-table such as `[reconstruct.warping]`), of SGPOSE_RECONSTRUCT_<KEY> and of the CLI.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from sgpose_cli.steps.config import with_values
 
 FULL = 30000.0  # the paper's / 2DGS's schedule length, to express milestones as fractions
+
+
+@dataclass
+class DataConfig:
+    """How the given views become training crops."""
+
+    resolution: int = 0
+    """Side of the square training crop (px); 0 = the native crop size."""
+    min_resolution: int = 384
+    """With resolution 0, smaller native crops are upsampled to this (LM-O crops: 72-279 px)."""
+    crop_pad: float = 0.15
+    """The crop is the mask's bounding box grown by this share on each side."""
+
+
+@dataclass
+class SeedingConfig:
+    """The initial surfels."""
+
+    init: str = "cuboid"
+    """cuboid: random points in the box carved from the masks (the paper); sfm: pycolmap."""
+    n_init: int = 4096
+    """Number of initial points (paper: 4,096)."""
+    carve_grid: int = 64
+    """Voxels per side of the carving grid."""
+    carve_margin: float = 0.10
+    """The carved box is enlarged by this share."""
+    init_opacity: float = 0.1
+    """Initial opacity (2DGS create_from_pcd)."""
+    init_scale_mult: float = 0.5
+    """Initial sigma = this x the RMS distance to the 3 nearest points."""
+
+
+@dataclass
+class OptimConfig:
+    """Adam learning rates per tensor (2DGS) and the SH schedule."""
+
+    sh_degree: int = 1
+    """Highest SH degree trained."""
+    sh_every: float = 1000 / FULL
+    """The active SH degree rises by one this often (fraction of the run)."""
+    lr_means: float = 1e-5
+    """Centre learning rate x the camera extent at the start (2DGS: 1.6e-4, the gpu preset)."""
+    lr_means_final: float = 1e-7
+    """Centre learning rate at the end (log-linear decay; 2DGS: 1.6e-6)."""
+    lr_sh0: float = 0.0025
+    """Learning rate of the DC colour."""
+    lr_shN: float = 0.0025 / 20
+    """Learning rate of the higher SH bands."""
+    lr_opacity: float = 0.05
+    """Learning rate of the opacity logits."""
+    lr_scales: float = 0.005
+    """Learning rate of the log scales."""
+    lr_quats: float = 0.001
+    """Learning rate of the rotations."""
+
+
+@dataclass
+class LossConfig:
+    """L = L_image + L_warp + lambda_geo L_geo + lambda_normal L_normal (paper, eq. 9)."""
+
+    lambda_dssim: float = 0.2
+    """Weight of the D-SSIM term in L_image."""
+    random_background: bool = True
+    """A random colour outside the mask, each iteration (the render uses the same)."""
+    geo: bool = True
+    """Use the depth-distortion term L_geo."""
+    lambda_geo: float = 1e4
+    """lambda1 of the paper."""
+    geo_from: float = 3000 / FULL
+    """L_geo starts at this fraction of the run."""
+    normal: bool = True
+    """Use the normal-consistency term L_normal."""
+    lambda_normal: float = 0.005
+    """lambda2 of the paper."""
+    normal_from: float = 7000 / FULL
+    """L_normal starts at this fraction of the run."""
+
+
+@dataclass
+class WarpConfig:
+    """Online synthetic view warping (paper, "Synthetic View Warping")."""
+
+    warp: bool = True
+    """Warp synthetic views from the rendered depth."""
+    warp_at: float = 0.5
+    """When the views are warped (paper: 4999 / FULL, the gpu preset)."""
+    warp_per_view: int = 2
+    """Synthetic views per given view."""
+    warp_share: float = 0.4
+    """Share of the iterations that draw a synthetic view."""
+    warp_until: float = 1.0
+    """Synthetic views are drawn up to this fraction of the run."""
+    warp_densify: bool = True
+    """Renders of synthetic views add to the densification statistics."""
+    warp_depth_tol: float = 0.0
+    """> 0: warp only pixels whose alpha and peak depths agree within this share of the
+    object's size (0 = every pixel)."""
+    warp_rot_std_deg: float = 15.0
+    """Std of the random rotation (deg)."""
+    warp_rot_max_deg: float = 45.0
+    """Cap of the random rotation (deg)."""
+    warp_t_std_m: tuple = (0.01, 0.01, 0.05)
+    """Std of the random translation per camera axis (m)."""
+
+
+@dataclass
+class DensifyConfig:
+    """2DGS adaptive density control; sizes relative to the carved box diagonal."""
+
+    densify_from: float = 500 / FULL
+    """Densification starts at this fraction of the run."""
+    densify_until: float = 15000 / FULL
+    """Densification stops at this fraction of the run."""
+    densify_every: int = 100
+    """Iterations between densifications (each gathers statistics)."""
+    densify_grad: float = 2e-4
+    """Screen-space gradient threshold for clone / split."""
+    percent_dense: float = 0.01
+    """Clone below, split above this x box diagonal."""
+    split_size_frac: float = 0.0
+    """> 0: split any surfel with sigma above this x box diagonal, gradient or not."""
+    prune_opacity: float = 0.05
+    """Surfels below this opacity are pruned at densification."""
+    max_screen_frac: float = 0.15
+    """Prune surfels wider (3-sigma radius) than this x crop size (from big_prune_from)."""
+    max_world_frac: float = 0.1
+    """Prune surfels larger than this x box diagonal (from big_prune_from)."""
+    opacity_reset_every: float = 0.0
+    """Opacity reset interval (fraction of the run); 0 = none (2DGS: 3000 / FULL, gpu)."""
+    big_prune_from: float = 1.0
+    """Size pruning starts here; 1.0 = never (2DGS: 3000 / FULL, the gpu preset)."""
+    max_surfels: int = 60000
+    """Densification stops adding beyond this count."""
+
+
+@dataclass
+class PruneConfig:
+    """Online floater pruning (paper, "Geometric-consistency Guided Online Pruning") and this
+    project's interior, hull and hidden-surfel pruning (docs/reconstruct.md)."""
+
+    prune: bool = True
+    """Online floater pruning from alpha-blended vs peak depth."""
+    prune_at: tuple = (0.3, 0.5, 0.7)
+    """Floater-pruning rounds (fractions of the run)."""
+    prune_percentile: float = 90.0
+    """Candidate pixels: depth disagreement above this percentile."""
+    prune_power: float = -4.0
+    """front mode: surfels with exponent -rho/2 above this are pruned."""
+    prune_mode: str = "peak"
+    """peak: the max-weight surfel of each candidate pixel; front: SparseGS, every surfel from
+    the first through the peak."""
+    interior_prune: bool = True
+    """Drop centres behind the rendered (median-depth) surface in every view that sees them."""
+    interior_at: tuple = (0.3, 0.5, 0.7)
+    """Interior-pruning rounds (fractions of the run)."""
+    interior_tol: float = 0.01
+    """How far behind the surface (share of the box diagonal) a centre must lie."""
+    hull_prune: bool = True
+    """After training: drop centres that project outside a given view's full mask."""
+    hull_margin_px: float = 1.5
+    """How far outside the mask (px) a centre must project."""
+    hidden_weight_px: float = 0.1
+    """After training: drop surfels whose blend weight (px) is below this in every view."""
 
 
 @dataclass
@@ -19,112 +188,53 @@ class ReconConfig:
     """Parameters of `sgpose reconstruct` (CPU preset defaults)."""
 
     preset: str = "cpu"
+    """Which preset the defaults came from (cpu or gpu)."""
     iterations: int = 3000
-    resolution: int = 0            # side of the training crop (px); 0 = native crop size
-    min_resolution: int = 384      # with resolution 0: smaller native crops are upsampled to
-    #                                this (LM-O crops are 72-279 px; docs/reconstruct.md)
-    crop_pad: float = 0.15         # crop = mask bbox grown by this share on each side
+    """Total iterations; every milestone is a fraction of this."""
     seed: int = 0
-    # initialisation
-    init: str = "cuboid"           # cuboid (carved from the masks) | sfm (pycolmap)
-    n_init: int = 4096
-    carve_grid: int = 64
-    carve_margin: float = 0.10     # the carved box is enlarged by 10 %
-    init_opacity: float = 0.1      # 2DGS create_from_pcd
-    init_scale_mult: float = 0.5   # sigma = this x the RMS distance to the 3 nearest points
-    sh_degree: int = 1
-    sh_every: float = 1000 / FULL  # raise the active SH degree this often
-    # optimiser (2DGS), xyz lr scaled by the camera extent, decaying 100x
-    lr_means: float = 1e-5         # 2DGS: 1.6e-4 -> 1.6e-6 (the gpu preset); see preset()
-    lr_means_final: float = 1e-7
-    lr_sh0: float = 0.0025
-    lr_shN: float = 0.0025 / 20
-    lr_opacity: float = 0.05
-    lr_scales: float = 0.005
-    lr_quats: float = 0.001
-    # losses
-    lambda_dssim: float = 0.2
-    random_background: bool = True  # random colour outside the mask, per iteration
-    geo: bool = True
-    lambda_geo: float = 1e4
-    geo_from: float = 3000 / FULL
-    normal: bool = True
-    lambda_normal: float = 0.005
-    normal_from: float = 7000 / FULL
-    # synthetic view warping
-    warp: bool = True
-    warp_at: float = 0.5           # paper 4999 / FULL (gpu preset); 3k its: see preset()
-    warp_per_view: int = 2
-    warp_share: float = 0.4
-    warp_until: float = 1.0        # warp views are drawn up to this fraction (1.0 = to the end)
-    warp_densify: bool = True      # warp renders add to the densification statistics
-    warp_depth_tol: float = 0.0    # > 0: warp only pixels whose alpha and peak depths agree
-    #                                within this share of the object's size (0 = all pixels)
-    warp_rot_std_deg: float = 15.0
-    warp_rot_max_deg: float = 45.0
-    warp_t_std_m: tuple = (0.01, 0.01, 0.05)
-    # densification (2DGS), size thresholds relative to the object's carved box diagonal
-    densify_from: float = 500 / FULL
-    densify_until: float = 15000 / FULL
-    densify_every: int = 100       # iterations (an interval that gathers statistics)
-    densify_grad: float = 2e-4
-    percent_dense: float = 0.01
-    split_size_frac: float = 0.0   # > 0: split any surfel with sigma above this x box diagonal
-    prune_opacity: float = 0.05
-    max_screen_frac: float = 0.15  # prune surfels wider (3-sigma radius) than this x crop size
-    max_world_frac: float = 0.1
-    opacity_reset_every: float = 0.0   # 0 = no opacity resets (2DGS: 3000 / FULL, gpu preset)
-    big_prune_from: float = 1.0    # screen / world size pruning starts here; 1.0 = never
-    #                                (2DGS: after the first reset interval, 3000 / FULL: gpu)
-    max_surfels: int = 60000
-    # online floater pruning (alpha depth vs peak depth, SparseGS rule)
-    prune: bool = True
-    prune_at: tuple = (0.3, 0.5, 0.7)
-    prune_percentile: float = 90.0
-    prune_power: float = -4.0
-    prune_mode: str = "peak"       # peak: the max-weight surfel of each candidate pixel;
-    #                                  front: SparseGS, every surfel from the first through the peak
-    # interior pruning (not in the paper; docs/reconstruct.md): at these fractions, drop surfels
-    # whose centre lies more than interior_tol x the box diagonal behind the rendered (median
-    # depth) surface in every given view that sees it over the object
-    interior_prune: bool = True
-    interior_at: tuple = (0.3, 0.5, 0.7)
-    interior_tol: float = 0.01
-    # after training, hull pruning (not in the paper; docs/reconstruct.md): drop surfels whose
-    # centre projects more than this many px outside the full mask of a given view, i.e. into
-    # space that view sees empty
-    hull_prune: bool = True
-    hull_margin_px: float = 1.5
-    # after training: drop surfels that no given view sees (blend weight summed over the view's
-    # pixels below this, in px, in every view): hidden interior surfels change no render
-    hidden_weight_px: float = 0.1
-    # bookkeeping
+    """Seed of the initial points, the view order and the warps."""
     checkpoint_every: int = 250
+    """Iterations between checkpoints (an interrupted run resumes from the last)."""
     log_every: int = 10
+    """Iterations between training-log records."""
+    data: DataConfig = field(default_factory=DataConfig)
+    """Training crops."""
+    seeding: SeedingConfig = field(default_factory=SeedingConfig)
+    """Initial surfels."""
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    """Learning rates."""
+    loss: LossConfig = field(default_factory=LossConfig)
+    """Loss terms."""
+    warping: WarpConfig = field(default_factory=WarpConfig)
+    """Synthetic view warping."""
+    densify: DensifyConfig = field(default_factory=DensifyConfig)
+    """Densification."""
+    pruning: PruneConfig = field(default_factory=PruneConfig)
+    """Pruning passes."""
 
     def problems(self) -> list[tuple[str, str]]:
         """(key, message) for values that would silently switch a part off or make no sense."""
         out = []
+        lo, wp, dn, pr = self.loss, self.warping, self.densify, self.pruning
         if self.iterations < 1:
             out.append(("iterations", f"must be at least 1, got {self.iterations}"))
-        for k in ("geo_from", "normal_from", "warp_at", "warp_until",
-                  "warp_share", "densify_from", "densify_until", "big_prune_from"):
-            if not 0.0 <= getattr(self, k) <= 1.0:
-                out.append((k, f"must be a fraction of the run in [0, 1], got {getattr(self, k)}"))
-        if any(not 0.0 <= f <= 1.0 for f in self.prune_at):
-            out.append(("prune_at", f"must be fractions of the run in [0, 1], got "
-                                      f"{list(self.prune_at)}"))
-        if any(not 0.0 <= f <= 1.0 for f in self.interior_at):
-            out.append(("interior_at", f"must be fractions of the run in [0, 1], got "
-                                         f"{list(self.interior_at)}"))
-        if self.interior_tol < 0:
+        for k, v in (("geo_from", lo.geo_from), ("normal_from", lo.normal_from),
+                     ("warp_at", wp.warp_at), ("warp_until", wp.warp_until),
+                     ("warp_share", wp.warp_share), ("densify_from", dn.densify_from),
+                     ("densify_until", dn.densify_until), ("big_prune_from", dn.big_prune_from)):
+            if not 0.0 <= v <= 1.0:
+                out.append((k, f"must be a fraction of the run in [0, 1], got {v}"))
+        for k, fs in (("prune_at", pr.prune_at), ("interior_at", pr.interior_at)):
+            if any(not 0.0 <= f <= 1.0 for f in fs):
+                out.append((k, f"must be fractions of the run in [0, 1], got {list(fs)}"))
+        if pr.interior_tol < 0:
             out.append(("interior_tol", f"must be >= 0 (a share of the object's size), got "
-                                        f"{self.interior_tol}"))
-        if self.hull_margin_px < 0:
-            out.append(("hull_margin_px", f"must be >= 0 px, got {self.hull_margin_px} (a "
+                                        f"{pr.interior_tol}"))
+        if pr.hull_margin_px < 0:
+            out.append(("hull_margin_px", f"must be >= 0 px, got {pr.hull_margin_px} (a "
                                           "negative margin would prune surfels inside the masks)"))
-        if self.warp and self.warp_until < self.warp_at:
-            out.append(("warp_until", f"{self.warp_until} is before warp_at {self.warp_at}: no "
+        if wp.warp and wp.warp_until < wp.warp_at:
+            out.append(("warp_until", f"{wp.warp_until} is before warp_at {wp.warp_at}: no "
                                       "synthetic view would be used (use --no-warp)"))
         return out
 
@@ -133,25 +243,30 @@ class ReconConfig:
         return max(1, int(round(frac * self.iterations)))
 
 
+# The presets as overrides of the defaults (leaf keys). The cpu preset departs from 2DGS where
+# a 3k-iteration sparse-view run measured better on LM-O (docs/reconstruct.md, "CPU preset"): a
+# 16x lower xyz learning rate (centres that drift fit the 10 images off the surface), no
+# opacity resets (a reset every 300 iterations leaves too few steps to recover), no size
+# pruning (2DGS ties it to the first reset), small crops upsampled to 384 px (the filter and
+# the densify threshold are in pixels), and warping at half the run, once densification has
+# ended. The gpu preset keeps the 2DGS / paper values.
+PRESETS: dict[str, dict] = {
+    "cpu": {},
+    "gpu": {"preset": "gpu", "iterations": 30000, "resolution": 0, "min_resolution": 0,
+            "sh_degree": 3, "checkpoint_every": 2000, "lr_means": 1.6e-4,
+            "lr_means_final": 1.6e-6, "opacity_reset_every": 3000 / FULL,
+            "big_prune_from": 3000 / FULL, "warp_at": 4999 / FULL},
+}
+
+
+def recon_config(**values) -> ReconConfig:
+    """The cpu defaults with leaf keys overridden (`recon_config(iterations=300, warp=False)`)."""
+    return with_values(ReconConfig(), values)
+
+
 def preset(name: str) -> ReconConfig:
     """The `cpu` preset (3k iterations, native crops of at least 384 px, SH 1) or the paper's
-    `gpu` schedule.
-
-    The cpu preset departs from 2DGS where a 3k-iteration sparse-view run measured better on
-    LM-O (docs/reconstruct.md, "CPU preset"): a 16x lower xyz learning rate (centres that
-    drift fit the 10 images off the surface), no opacity resets (a reset every 300 iterations
-    leaves too few steps to recover), no size pruning that 2DGS ties to the first reset,
-    small crops upsampled to 384 px (the filter and densify threshold are in pixels), and
-    synthetic views warped at half the run, once densification has ended (at 4999 / 30000 a
-    3k run warps the depth of iteration 500, and the warp renders then drive densification).
-    The gpu preset keeps the 2DGS / paper values.
-    """
-    if name == "cpu":
-        return ReconConfig()
-    if name == "gpu":
-        return ReconConfig(preset="gpu", iterations=30000, resolution=0, min_resolution=0,
-                           sh_degree=3,
-                           checkpoint_every=2000, lr_means=1.6e-4, lr_means_final=1.6e-6,
-                           opacity_reset_every=3000 / FULL, big_prune_from=3000 / FULL,
-                           warp_at=4999 / FULL)
-    raise ValueError(f"unknown preset {name!r} (cpu or gpu)")
+    `gpu` schedule (PRESETS)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r} ({' or '.join(PRESETS)})")
+    return recon_config(**PRESETS[name])

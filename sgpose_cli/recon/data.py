@@ -1,7 +1,7 @@
 """Training views: object crops of the selected images with background masked out, K exact.
 
 Crop [x0, y0, x0 + w) x [y0, y0 + h) resized by s: fx' = s fx, cx' = s (cx - x0 + 0.5) - 0.5
-(reconstruction-2dgs.md 9.6, integer pixel centres). Poses are converted to metres here.
+(integer pixel centres, as OpenCV and bop_toolkit use them). Poses are converted to metres here.
 """
 
 from __future__ import annotations

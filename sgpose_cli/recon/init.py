@@ -1,9 +1,9 @@
 """Initial points: 4,096 uniform samples in a cuboid carved CAD-free from the posed masks.
 
-The paper starts from "a random cuboid that approximates the bounding box of the object" and
-does not say how it is sized (reconstruction-2dgs.md section 1). Here: the object centre is the
-least-squares meeting point of the rays through the mask centroids; a cube of generous size
-around it is voxelised; voxels that project inside every view's (full) mask survive; the box of
+The paper ("Implementation details") starts from "a random cuboid that approximates the bounding
+box of the object" and does not say how it is sized. Here: the object centre is the least-squares
+meeting point of the rays through the mask centroids; a cube of generous size around it is
+voxelised; voxels that project inside every view's (full) mask survive; the box of
 the survivors, enlarged by 10 %, is the cuboid.
 
 The same projection test serves hull pruning after training (`outside_masks` with a margin):

@@ -1,6 +1,6 @@
 """Trainable surfel parameters (pre-activation), their Adam optimiser, densify / prune / reset.
 
-Follows 2DGS `scene/gaussian_model.py` as summarised in reconstruction-2dgs.md section 3:
+Follows 2DGS `scene/gaussian_model.py` (densify_and_clone, densify_and_split, prune_points):
 one Adam group per tensor (eps 1e-15); clone small surfels with large screen-space gradient,
 split large ones into 2 children sampled on the surfel (scale / 1.6), prune transparent or
 oversized surfels; opacity reset to min(o, 0.01) with the Adam moments of opacity zeroed.
@@ -33,8 +33,9 @@ class Surfels:
         self.p = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
         self.cfg = cfg
         self.extent = extent
-        lrs = {"means": cfg.lr_means * extent, "quats": cfg.lr_quats, "log_scales": cfg.lr_scales,
-               "logit_opacity": cfg.lr_opacity, "sh0": cfg.lr_sh0, "shN": cfg.lr_shN}
+        o = cfg.optim
+        lrs = {"means": o.lr_means * extent, "quats": o.lr_quats, "log_scales": o.lr_scales,
+               "logit_opacity": o.lr_opacity, "sh0": o.lr_sh0, "shN": o.lr_shN}
         self.opt = torch.optim.Adam([{"params": [self.p[k]], "lr": lrs[k], "name": k}
                                      for k in NAMES], eps=1e-15)
         n = len(self.p["means"])
@@ -55,11 +56,11 @@ class Surfels:
         params = {
             "means": torch.as_tensor(pts, dtype=torch.float32),
             "quats": torch.rand(n, 4, generator=gen),
-            "log_scales": torch.log(torch.as_tensor(cfg.init_scale_mult * rms,
+            "log_scales": torch.log(torch.as_tensor(cfg.seeding.init_scale_mult * rms,
                                                     dtype=torch.float32))[:, None].repeat(1, 2),
-            "logit_opacity": torch.full((n,), _logit(cfg.init_opacity)),
+            "logit_opacity": torch.full((n,), _logit(cfg.seeding.init_opacity)),
             "sh0": sh0,
-            "shN": torch.zeros(n, num_sh_bases(cfg.sh_degree) - 1, 3),
+            "shN": torch.zeros(n, num_sh_bases(cfg.optim.sh_degree) - 1, 3),
         }
         return cls(params, cfg, extent)
 
@@ -83,7 +84,8 @@ class Surfels:
     def set_means_lr(self, it: int) -> None:
         """Log-linear decay of the xyz learning rate over the whole run (2DGS)."""
         f = min(1.0, it / max(1, self.cfg.iterations))
-        lr = math.exp((1 - f) * math.log(self.cfg.lr_means) + f * math.log(self.cfg.lr_means_final))
+        o = self.cfg.optim
+        lr = math.exp((1 - f) * math.log(o.lr_means) + f * math.log(o.lr_means_final))
         for g in self.opt.param_groups:
             if g["name"] == "means":
                 g["lr"] = lr * self.extent
@@ -126,6 +128,22 @@ class Surfels:
         self.grad_cnt[vis] += 1
         self.max_radii[vis] = torch.maximum(self.max_radii[vis], radii[vis].float())
 
+    def _split_children(self, split: torch.Tensor, gen: torch.Generator
+                        ) -> list[dict[str, torch.Tensor]]:
+        """Two children of each selected surfel, centred at a sample of its Gaussian on the
+        surfel plane, sigma / 1.6 (2DGS densify_and_split)."""
+        s = self.scales.detach()[split]
+        R = quat_to_rotmat(self.p["quats"].detach()[split])
+        kids = []
+        for _ in range(2):
+            off = torch.randn(len(s), 2, generator=gen) * s
+            pos = self.p["means"].detach()[split] + (R[:, :, :2] @ off[:, :, None])[..., 0]
+            kid = {k: self.p[k].detach()[split] for k in NAMES}
+            kid["means"] = pos
+            kid["log_scales"] = torch.log(s / 1.6)
+            kids.append(kid)
+        return kids
+
     def densify_and_prune(self, size: float, it: int, gen: torch.Generator, crop: int,
                           prune_transparent: bool = True) -> dict[str, int]:
         """Clone / split by gradient, then prune transparent and oversized surfels.
@@ -134,20 +152,20 @@ class Surfels:
         reset surfels too few steps to climb back over the 0.05 cut); at least MIN_KEEP of the
         most opaque surfels always survive.
         """
-        cfg = self.cfg
+        cfg, d = self.cfg, self.cfg.densify
         grads = self.grad_acc / self.grad_cnt.clamp(min=1)
         width = self.scales.detach().max(1).values          # largest sigma of each surfel (m)
-        big = width > cfg.percent_dense * size
-        room = max(0, cfg.max_surfels - len(self))
-        sel = grads >= cfg.densify_grad
+        big = width > d.percent_dense * size
+        room = max(0, d.max_surfels - len(self))
+        sel = grads >= d.densify_grad
         if sel.sum() > room // 2:   # keep the strongest within the cap
             thr = torch.topk(grads, max(1, room // 2)).values[-1]
             sel &= grads >= thr
         clone = sel & ~big
         split = sel & big
-        if cfg.split_size_frac > 0:   # also split every surfel wider than this, gradient or
+        if d.split_size_frac > 0:   # also split every surfel wider than this, gradient or
             # not: a finer rendered surface and more completeness (docs/reconstruct.md)
-            split |= width > cfg.split_size_frac * size
+            split |= width > d.split_size_frac * size
             clone &= ~split
             extra = int(split.sum()) + int(clone.sum()) - room
             if extra > 0:             # over the cap: the narrowest of them wait
@@ -156,16 +174,7 @@ class Surfels:
         n_clone, n_split = int(clone.sum()), int(split.sum())
         new = {k: self.p[k].detach()[clone] for k in NAMES}
         if n_split:
-            s = self.scales.detach()[split]
-            R = quat_to_rotmat(self.p["quats"].detach()[split])
-            kids = []
-            for _ in range(2):
-                off = torch.randn(n_split, 2, generator=gen) * s
-                pos = self.p["means"].detach()[split] + (R[:, :, :2] @ off[:, :, None])[..., 0]
-                kid = {k: self.p[k].detach()[split] for k in NAMES}
-                kid["means"] = pos
-                kid["log_scales"] = torch.log(s / 1.6)
-                kids.append(kid)
+            kids = self._split_children(split, gen)
             for k in NAMES:
                 new[k] = torch.cat([new[k]] + [kd[k] for kd in kids])
         if len(new["means"]):
@@ -175,10 +184,10 @@ class Surfels:
             keep[torch.nonzero(split).squeeze(1)] = False
             self.keep(keep)
         op = self.opacity.detach()
-        keep = op >= cfg.prune_opacity if prune_transparent else torch.ones_like(op, dtype=bool)
-        if it > cfg.at(cfg.big_prune_from):
-            keep &= self.max_radii <= cfg.max_screen_frac * crop
-            keep &= self.scales.detach().max(1).values <= cfg.max_world_frac * size
+        keep = op >= d.prune_opacity if prune_transparent else torch.ones_like(op, dtype=bool)
+        if it > cfg.at(d.big_prune_from):
+            keep &= self.max_radii <= d.max_screen_frac * crop
+            keep &= self.scales.detach().max(1).values <= d.max_world_frac * size
         if keep.sum() < MIN_KEEP:
             keep[torch.topk(op, min(MIN_KEEP, len(op))).indices] = True
         n_pruned = int((~keep).sum())
@@ -208,7 +217,7 @@ class Surfels:
         return SplatModel(means=self.p["means"].detach().numpy() * s, quats=q.numpy(),
                           scales=self.scales.detach().numpy() * s,
                           opacities=self.opacity.detach().numpy(),
-                          sh=self.sh(self.cfg.sh_degree).detach().numpy(), units=units)
+                          sh=self.sh(self.cfg.optim.sh_degree).detach().numpy(), units=units)
 
     def state_dict(self) -> dict:
         return {"p": {k: v.detach().clone() for k, v in self.p.items()},

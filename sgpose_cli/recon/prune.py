@@ -1,5 +1,5 @@
 """Online floater pruning from alpha-blended vs peak depth (paper: "Geometric-consistency Guided
-Online Pruning"; SparseGS `prune_floaters`, reconstruction-2dgs.md section 6).
+Online Pruning"; SparseGS `train.py` prune_floaters).
 
 Per given view, over pixels with alpha > 0.5 where both depths exist:
   diff = (d_a - d_peak) / (d_a + max(min d_a, mean d_a - 3 std d_a)),
@@ -17,12 +17,8 @@ view that sees it over the object, by more than a tolerance.
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from sgpose_cli.geometry.camera import nearest_pixels
-from sgpose_cli.splat.fast import build_pairs_fast
-from sgpose_cli.splat.project import Projected
-from sgpose_cli.splat.reference import eval_pairs
 
 
 def floater_pixels(depth_alpha: np.ndarray, alpha: np.ndarray, depth_peak: np.ndarray,
@@ -45,34 +41,25 @@ def floater_pixels(depth_alpha: np.ndarray, alpha: np.ndarray, depth_peak: np.nd
     return out
 
 
-def surfels_to_prune(P: Projected, peak_id: np.ndarray, pixels: np.ndarray, width: int,
-                     height: int, power_thresh: float = -4.0, mode: str = "peak") -> np.ndarray:
+def surfels_to_prune(peak_id: np.ndarray, pixels: np.ndarray,
+                     pairs: dict[str, np.ndarray] | None = None, power_thresh: float = -4.0,
+                     mode: str = "peak") -> np.ndarray:
     """Surfels to remove: the peak surfel of each candidate pixel ("peak", the paper's reading:
     the peak's opacity guides the pruning), or every surfel from the first contributor through
-    the peak whose exponent exceeds `power_thresh` ("front", SparseGS)."""
+    the peak whose exponent exceeds `power_thresh` ("front", SparseGS; `pairs` are the
+    candidate pixels' `splat.weights.pixel_contributions`)."""
     if mode == "peak":
         ids = peak_id.reshape(-1)[pixels.reshape(-1)]
         return np.unique(ids[ids >= 0])
-    start, gids, _ = build_pairs_fast(P, width, height)
-    pix_ids, gid_list = [], []
-    for p in np.flatnonzero(pixels):
-        lst = gids[start[p]:start[p + 1]]
-        hit = np.flatnonzero(lst == peak_id.reshape(-1)[p])
-        if len(hit) == 0:
-            continue
-        upto = lst[:hit[0] + 1]
-        pix_ids.append(np.full(len(upto), p))
-        gid_list.append(upto)
-    if not pix_ids:
+    if pairs is None or not len(pairs["gid"]):
         return np.zeros(0, np.int64)
-    pix = torch.as_tensor(np.concatenate(pix_ids))
-    g = torch.as_tensor(np.concatenate(gid_list).astype(np.int64))
-    with torch.no_grad():
-        M, c2d, o = P.M.detach(), P.c2d.detach(), P.opacity.detach()
-        px, py = (pix % width).to(M.dtype), (pix // width).to(M.dtype)
-        alpha, _, _ = eval_pairs(M, c2d, o, g, px, py)
-        power = torch.log((alpha / o[g]).clamp(min=1e-30))   # = -rho/2 below the 0.99 clamp
-    return np.unique(g[power > power_thresh].numpy())
+    pix, gid, rank = pairs["pix"], pairs["gid"], pairs["rank"]
+    peak_rank = np.full(peak_id.size, np.iinfo(np.int64).max)
+    hit = gid == peak_id.reshape(-1)[pix]
+    np.minimum.at(peak_rank, pix[hit], rank[hit])     # the first pair that is the peak
+    peak_rank[peak_rank == np.iinfo(np.int64).max] = -1   # pixels without it keep nothing
+    upto = rank <= peak_rank[pix]
+    return np.unique(gid[upto & (pairs["power"] > power_thresh)])
 
 
 def interior_clearance(means: np.ndarray, cams: list[tuple[np.ndarray, np.ndarray, np.ndarray,

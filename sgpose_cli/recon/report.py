@@ -11,12 +11,13 @@ import torch
 from sgpose_cli.geometry.camera import backproject_pixels
 from sgpose_cli.recon import losses
 from sgpose_cli.recon.data import View
-from sgpose_cli.recon.trainer import Trainer, render
+from sgpose_cli.recon.model import Surfels
+from sgpose_cli.recon.render import render
 from sgpose_cli.steps.atomic import atomic_write_bytes
 
 
 @torch.no_grad()
-def heldout_scores(tr: Trainer, views: list[View]) -> dict[str, float]:
+def heldout_scores(model: Surfels, degree: int, views: list[View]) -> dict[str, float]:
     """Mean PSNR / SSIM inside the visible mask and mask IoU (alpha > 0.5) of held-out views."""
     from sgpose_cli.metrics.recon_metrics import mask_iou
 
@@ -24,7 +25,7 @@ def heldout_scores(tr: Trainer, views: list[View]) -> dict[str, float]:
         return {}
     ps, ss, ious = [], [], []
     for v in views:
-        out = render(tr.model, v, tr.degree(tr.it))
+        out = render(model, v, degree)
         img = torch.as_tensor(v.image)
         m = torch.as_tensor(v.mask)
         ps.append(losses.psnr(out["rgb"], img, m))
@@ -35,12 +36,12 @@ def heldout_scores(tr: Trainer, views: list[View]) -> dict[str, float]:
 
 
 @torch.no_grad()
-def surface_points(tr: Trainer, views: list[View]) -> np.ndarray:
+def surface_points(model: Surfels, degree: int, views: list[View]) -> np.ndarray:
     """Rendered surface of the given views: median-depth pixels (alpha > 0.5, inside the mask)
     back-projected into the model frame, mm. This is the geometry the XYZ maps are made of."""
     pts = []
     for v in views:
-        out = render(tr.model, v, tr.degree(tr.it))
+        out = render(model, v, degree)
         sel = (out["alpha"].numpy() > 0.5) & v.mask & (out["depth_median"].numpy() > 0)
         ys, xs = np.nonzero(sel)
         z = out["depth_median"].numpy()[sel]
@@ -54,13 +55,12 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
-def train_curve(tr: Trainer, path: Path) -> None:
+def train_curve(log: list[dict], events: list[dict], path: Path) -> None:
     """Losses, PSNR of the given views and the surfel count against iterations."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    log = tr.log
     it = [r["it"] for r in log]
     fig, ax = plt.subplots(1, 3, figsize=(15, 3.6))
     for k in ("loss", "image", "geo", "normal"):
@@ -77,7 +77,7 @@ def train_curve(tr: Trainer, path: Path) -> None:
     ax[2].plot(it, [r["surfels"] for r in log])
     ax[2].set_ylabel("surfels")
     colours = {"warp": "r", "floater_prune": "g", "interior_prune": "m"}   # the rest unmarked
-    for e in tr.events:
+    for e in events:
         if e["event"] in colours:
             ax[2].axvline(e["it"], color=colours[e["event"]], lw=0.7)
     fig.tight_layout()
@@ -85,7 +85,7 @@ def train_curve(tr: Trainer, path: Path) -> None:
     plt.close(fig)
 
 
-def _sheet_row(panels: list[np.ndarray], tile: int) -> np.ndarray:
+def sheet_row(panels: list[np.ndarray], tile: int) -> np.ndarray:
     """Square crop panels side by side, resized to `tile` px high (native-resolution crops
     differ in size, a sheet needs one row height)."""
     import cv2
@@ -97,8 +97,8 @@ def _sheet_row(panels: list[np.ndarray], tile: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def views_sheet(tr: Trainer, views: list[View], path: Path, n: int = 5, tile: int = 128
-                ) -> None:
+def views_sheet(model: Surfels, degree: int, views: list[View], path: Path, n: int = 5,
+                tile: int = 128) -> None:
     """Rows: given view | render | depth | rendered normal, for up to n views (tile px high)."""
     import cv2
 
@@ -106,7 +106,7 @@ def views_sheet(tr: Trainer, views: list[View], path: Path, n: int = 5, tile: in
 
     rows = []
     for v in views[:n]:
-        out = render(tr.model, v, tr.degree(tr.it))
+        out = render(model, v, degree)
         rgb = (np.clip(out["rgb"].numpy(), 0, 1) * 255).astype(np.uint8)
         gt = (v.image * 255).astype(np.uint8)
         a = out["alpha"].numpy()
@@ -120,47 +120,5 @@ def views_sheet(tr: Trainer, views: list[View], path: Path, n: int = 5, tile: in
         nr = nr / np.maximum(np.linalg.norm(nr, axis=-1, keepdims=True), 1e-9)
         nc = ((0.5 - 0.5 * nr) * 255).astype(np.uint8)
         nc[~m] = 0
-        rows.append(_sheet_row([gt, rgb, dc, nc], tile))
+        rows.append(sheet_row([gt, rgb, dc, nc], tile))
     write_image(path, np.concatenate(rows, 0))
-
-
-def _diverging(e: np.ndarray, valid: np.ndarray, span: float) -> np.ndarray:
-    """Blue (negative) - white - red (positive) colours of e / span, black where not valid."""
-    t = np.clip(e / span, -1.0, 1.0)[..., None]
-    white = np.ones(3)
-    rgb = np.where(t > 0, white + t * (np.array([0.8, 0.0, 0.0]) - white),
-                   white - t * (np.array([0.0, 0.2, 0.9]) - white))
-    rgb[~valid] = 0.0
-    return (rgb * 255).astype(np.uint8)
-
-
-@torch.no_grad()
-def depth_error_report(tr: Trainer, views: list[View], gt_depths: list[np.ndarray],
-                       path: Path | None = None, n: int = 5, tile: int = 128,
-                       span_mm: float = 10.0) -> dict[str, float]:
-    """Rendered median depth minus a reference depth (mm) over the given views' pixels with
-    alpha > 0.5 inside the mask where the reference exists: signed median, median |error|,
-    shares within 1 / 3 / 5 mm; the sheet (given view | error, blue = rendered surface in
-    front, red = behind, saturating at span_mm) goes to `path`. The reference depth (mm) comes
-    from the caller (the GT mesh when scoring), so this module never reads a mesh."""
-    from sgpose_cli.bop.io import write_image
-
-    errs, rows = [], []
-    for i, (v, g) in enumerate(zip(views, gt_depths)):
-        out = render(tr.model, v, tr.degree(tr.it))
-        d = out["depth_median"].numpy() * 1000.0
-        ok = (out["alpha"].numpy() > 0.5) & v.mask & (g > 0) & (d > 0)
-        e = np.where(ok, d - g, 0.0)
-        errs.append(e[ok])
-        if path is not None and i < n:
-            rows.append(_sheet_row([(v.image * 255).astype(np.uint8),
-                                    _diverging(e, ok, span_mm)], tile))
-    if path is not None and rows:
-        write_image(path, np.concatenate(rows, 0))
-    e = np.concatenate(errs) if errs else np.zeros(0)
-    if not len(e):
-        return {}
-    a = np.abs(e)
-    return {"pixels": int(len(e)), "median_signed_mm": float(np.median(e)),
-            "median_abs_mm": float(np.median(a)), **{f"within_{k}mm": float(np.mean(a < k))
-                                                     for k in (1, 3, 5)}}

@@ -1,5 +1,6 @@
 """`--init sfm`: points triangulated by COLMAP from the same views with their known poses
-(reference bop-format-and-cli.md section 5, recipe A), for the paper's comparison only."""
+(pycolmap `triangulate_points` on a reconstruction with fixed poses, COLMAP FAQ "Reconstruct
+sparse/dense model from known camera poses"), for the paper's comparison only."""
 
 from __future__ import annotations
 

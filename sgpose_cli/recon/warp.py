@@ -1,6 +1,6 @@
-"""Online synthetic view warping (paper: "Synthetic View Warping"; reconstruction-2dgs.md 7).
+"""Online synthetic view warping (paper: "Synthetic View Warping").
 
-Pose perturbation in the GDR-Net form (`aug_poses_normal`): Euler angles ~ N(0, 15 deg) per
+Pose perturbation in the GDR-Net form (GDRNPP `aug_poses_normal`): Euler angles ~ N(0, 15 deg) per
 axis, each clamped to +-45 deg, R' = R_noise R; t' = t + N(0, (0.01, 0.01, 0.05)) m; resampled
 until the object centre projects inside the crop (DeepIM's 16 px margin, at most a quarter of
 a small crop) and the warp keeps at
@@ -11,10 +11,14 @@ and a validity mask: x' = round(pi(K (R' R^T (d K^-1 x - t) + t'))).
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from sgpose_cli.geometry.camera import backproject_pixels
 from sgpose_cli.geometry.rotations import euler_xyz_matrix
+from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
+from sgpose_cli.recon.model import Surfels
+from sgpose_cli.recon.render import render
 
 
 def perturb_pose(R: np.ndarray, t: np.ndarray, rng: np.random.Generator, rot_std_deg: float,
@@ -74,4 +78,24 @@ def synthetic_views(view: View, depth: np.ndarray, alpha: np.ndarray, n: int,
             continue
         out.append(View(view.im_id, img, valid, np.zeros_like(valid), view.K, R2, t2,
                         synthetic=True))
+    return out
+
+
+@torch.no_grad()
+def warp_from_model(model: Surfels, views: list[View], cfg: ReconConfig, degree: int,
+                    size: float, rng: np.random.Generator) -> list[View]:
+    """warp_per_view synthetic views of each given view from the model's rendered alpha-blended
+    depth d^alpha / alpha (alpha > 0.5); with warp_depth_tol > 0, only pixels where it agrees
+    with the peak depth within that share of the object's `size` (m)."""
+    w = cfg.warping
+    out: list[View] = []
+    for v in views:
+        r = render(model, v, degree)
+        a = r["alpha"].numpy()
+        depth = np.where(a > 0.5, r["depth_alpha"].numpy() / np.maximum(a, 1e-6), 0.0)
+        if w.warp_depth_tol > 0:   # where the two depths disagree the surface is unsure
+            far = np.abs(depth - r["depth_peak"].numpy()) > w.warp_depth_tol * size
+            depth[far] = 0.0
+        out += synthetic_views(v, depth, a, w.warp_per_view, rng, w.warp_rot_std_deg,
+                               w.warp_rot_max_deg, w.warp_t_std_m)
     return out

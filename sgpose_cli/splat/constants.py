@@ -1,5 +1,5 @@
 """Rasterizer constants of diff-surfel-rasterization / gsplat 2DGS
-(reference: ../shared/reference/reconstruction-2dgs.md sections 2.3, 2.4, 2.7 and 12)."""
+(`cuda_rasterizer/auxiliary.h` and `forward.cu` of hbb1/diff-surfel-rasterization)."""
 
 FILTER_INV_SQUARE = 2.0        # rho2d = 2 |c2d - x|^2: low-pass std sqrt(2)/2 px (auxiliary.h)
 FILTER_SIZE = 0.707106         # sqrt(2)/2 px, the low-pass reach per sigma of cutoff

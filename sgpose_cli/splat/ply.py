@@ -1,6 +1,8 @@
 """Gaussian-splat PLY files: the 3DGS layout viewers open, and the native 2DGS layout.
 
-Reference: bop-format-and-cli.md section 6. Binary little-endian float32 properties in the order
+Reference: the 3DGS `save_ply` layout (graphdeco-inria/gaussian-splatting
+`scene/gaussian_model.py`), as SuperSplat and gsplat read it. Binary little-endian float32
+properties in the order
 `x y z nx ny nz f_dc_0..2 f_rest_* opacity scale_0 scale_1 [scale_2] rot_0..3`, pre-activation:
 opacity = logit(alpha), scale = log(sigma), rot = quaternion w, x, y, z; f_rest channel-major
 (index c * K + k with K = (d+1)^2 - 1). The 3DGS file adds a finite `scale_2 = log(1e-6)` (the

@@ -1,6 +1,7 @@
 """Reference rasterizer: a vectorised pure-PyTorch pair list, differentiable by autograd.
 
-Semantics of diff-surfel-rasterization's `renderCUDA` (reconstruction-2dgs.md 2.2-2.7, 9.2-9.4):
+Semantics of diff-surfel-rasterization's `renderCUDA` (`cuda_rasterizer/forward.cu`; 2DGS paper,
+Sec. 4.1-4.2, eqs. 8-10 and 13):
 a surfel reaches the pixels of its 3-sigma AABB; at each, the ray meets the splat plane at (u, v)
 (homogeneous plane trick), rho = min(u^2 + v^2, 2 |c2d - x|^2) (low-pass max filter), depth is
 the intersection's (the centre's when the low-pass wins), alpha = min(0.99, o exp(-rho / 2));
@@ -87,6 +88,33 @@ def _seg_excl(x: torch.Tensor, first: torch.Tensor) -> torch.Tensor:
     return (s - s[first]).to(x.dtype)
 
 
+def _median_and_peak(pix: torch.Tensor, gid: torch.Tensor, z: torch.Tensor, w: torch.Tensor,
+                     alive: torch.Tensor, T: torch.Tensor, HW: int
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per pixel (HW): median depth (the last pair with T > 0.5; differentiable in z), peak
+    depth and peak surfel id (the first max-weight pair; -1 / 0 where none) of sorted pairs."""
+    K, dt, dev = len(pix), z.dtype, z.device
+    ar = torch.arange(K, device=dev)
+    with torch.no_grad():
+        med_ok = alive & (T > MEDIAN_T)
+        med_idx = torch.full((HW,), -1, dtype=torch.int64, device=dev)
+        med_idx.scatter_reduce_(0, pix[med_ok], ar[med_ok], reduce="amax")
+        wmax = torch.zeros(HW, dtype=dt, device=dev).scatter_reduce(0, pix, w.detach(), "amax")
+        is_peak = alive & (w.detach() == wmax[pix]) & (w.detach() > 0)
+        peak_idx = torch.full((HW,), K, dtype=torch.int64, device=dev)
+        peak_idx.scatter_reduce_(0, pix[is_peak], ar[is_peak], reduce="amin")
+        peak_idx[peak_idx == K] = -1
+    has_med = med_idx >= 0
+    zero = torch.zeros(HW, dtype=dt, device=dev)
+    median = torch.where(has_med, z[med_idx.clamp(min=0)], zero) if K else zero
+    has_peak = peak_idx >= 0
+    peak_depth = torch.zeros(HW, dtype=dt, device=dev)
+    peak_depth[has_peak] = z.detach()[peak_idx[has_peak]]
+    peak_id = torch.full((HW,), -1, dtype=torch.int64, device=dev)
+    peak_id[has_peak] = gid[peak_idx[has_peak]]
+    return median, peak_depth, peak_id
+
+
 def composite(P: Projected, pix: torch.Tensor, gid: torch.Tensor, width: int, height: int,
               near: float = NEAR_N, far: float = FAR_N) -> dict[str, torch.Tensor]:
     """Blend the sorted pairs: per-pixel colour C (no background), A, D, N, distortions, median,
@@ -125,24 +153,7 @@ def composite(P: Projected, pix: torch.Tensor, gid: torch.Tensor, width: int, he
     dist = acc(w * (mz * mz * a_ex + m2 - 2.0 * mz * m1))
     z1 = _seg_excl(w * z, first)
     dist_l1 = acc(2.0 * w * (z * a_ex - z1))
-    ar = torch.arange(K, device=dev)
-    with torch.no_grad():
-        med_ok = alive & (T > MEDIAN_T)
-        med_idx = torch.full((HW,), -1, dtype=torch.int64, device=dev)
-        med_idx.scatter_reduce_(0, pix[med_ok], ar[med_ok], reduce="amax")
-        wmax = torch.zeros(HW, dtype=dt, device=dev).scatter_reduce(0, pix, w.detach(), "amax")
-        is_peak = alive & (w.detach() == wmax[pix]) & (w.detach() > 0)
-        peak_idx = torch.full((HW,), K, dtype=torch.int64, device=dev)
-        peak_idx.scatter_reduce_(0, pix[is_peak], ar[is_peak], reduce="amin")
-        peak_idx[peak_idx == K] = -1
-    has_med = med_idx >= 0
-    zero = torch.zeros(HW, dtype=dt, device=dev)
-    median = torch.where(has_med, z[med_idx.clamp(min=0)], zero) if K else zero
-    has_peak = peak_idx >= 0
-    peak_depth = torch.zeros(HW, dtype=dt, device=dev)
-    peak_depth[has_peak] = z.detach()[peak_idx[has_peak]]
-    peak_id = torch.full((HW,), -1, dtype=torch.int64, device=dev)
-    peak_id[has_peak] = gid[peak_idx[has_peak]]
+    median, peak_depth, peak_id = _median_and_peak(pix, gid, z, w, alive, T, HW)
     n_contrib = acc(alive.to(dt)).to(torch.int64) if K else torch.zeros(HW, dtype=torch.int64)
     shp = (height, width)
     return {"C": C.reshape(*shp, 3), "A": A.reshape(shp), "D": D.reshape(shp),

@@ -4,7 +4,7 @@ A step (`masks`, `select-views`, ...) runs per unit (an object, a scene, a chunk
 date when its marker `<ws>/.sgpose/steps/<step>/<unit>.done.json` exists, its `params_hash`
 matches and every input fingerprint (size + mtime_ns, or sha256) and every output still exists.
 Markers are written only after the unit's outputs are complete, so an interrupted unit has none
-and runs again (reference: bop-format-and-cli.md section 4.2).
+and runs again (the pattern of make's targets and DVC's stage locks).
 """
 
 from __future__ import annotations

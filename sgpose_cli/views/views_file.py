@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from sgpose_cli.bop import io
+from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.views.select import Candidate, view_record
@@ -17,7 +18,8 @@ VIEWS_FORMAT = "sgpose-views-1"
 
 
 def views_path(workspace: Path, obj_id: int) -> Path:
-    return Path(workspace) / "views" / f"obj_{obj_id:06d}" / "views.json"
+    """An object's views file: WORKSPACE/views/obj_XXXXXX/views.json."""
+    return Path(workspace) / "views" / obj_unit(obj_id) / "views.json"
 
 
 def build_views_doc(ds: io.BopDataset, split: str, scene_id: int, obj_id: int,
