@@ -67,17 +67,43 @@ def image_size(ds: io.BopDataset, split: str, scene: Scene) -> tuple[int, int]:
 
 
 def dataset_obj_names(ds: io.BopDataset) -> dict[str, int]:
-    """Object names a dataset declares in dataset_info.json (`obj_names`), name -> id."""
+    """Object names of a dataset, name -> id: its dataset_info.json's `obj_names`, or for a
+    known BOP dataset without one (root folder `lm`, `lmo`) the table of its names; else none."""
+    from sgpose_cli.bop.names import KNOWN_DATASET_NAMES
+
     p = ds.root / "dataset_info.json"
     if not p.is_file():
-        return {}
+        return dict(KNOWN_DATASET_NAMES.get(ds.root.resolve().name.lower(),
+                                            KNOWN_DATASET_NAMES.get(ds.root.name.lower(), {})))
     data = io.load_json(p)
+    if not isinstance(data, dict):
+        raise InvalidInputError(p, "must be a JSON object")
     return {str(v).lower(): int(k) for k, v in (data.get("obj_names") or {}).items()}
+
+
+def check_masks(ds: io.BopDataset, split: str, scene_id: int, im_id: int, n_inst: int,
+                decode: bool = True) -> int:
+    """Every mask file a scene with mask/ or mask_visib/ folders would be read from exists (and
+    decodes, with the image's size); returns how many were checked."""
+    n = 0
+    for visib in (False, True):
+        folder = ds.scene_dir(split, scene_id) / ("mask_visib" if visib else "mask")
+        if not folder.is_dir():
+            continue
+        for gt_id in range(n_inst):
+            p = ds.mask_path(split, scene_id, im_id, gt_id, visib=visib)
+            if not p.is_file():
+                raise InvalidInputError(p, f"{folder.name} of image {im_id}, instance {gt_id} "
+                                           "is missing")
+            if decode:
+                io.read_mask(p)
+            n += 1
+    return n
 
 
 def validate_split(ds: io.BopDataset, split: str, decode_images: bool = True) -> dict[str, int]:
     """Run every check over a split; returns counts. Raises on the first problem."""
-    counts = {"scenes": 0, "images": 0, "instances": 0}
+    counts = {"scenes": 0, "images": 0, "instances": 0, "masks": 0}
     obj_ids: set[int] = set()
     for scene_id in ds.scene_ids(split):
         scene = load_scene(ds, split, scene_id)
@@ -88,6 +114,7 @@ def validate_split(ds: io.BopDataset, split: str, decode_images: bool = True) ->
             obj_ids.update(g["obj_id"] for g in insts)
             if decode_images:
                 io.read_image(ds.rgb_path(split, scene_id, im_id))
+            counts["masks"] += check_masks(ds, split, scene_id, im_id, len(insts), decode_images)
     load_models_info_checked(ds, obj_ids)
     for oid in sorted(obj_ids):
         p = ds.model_path(oid)

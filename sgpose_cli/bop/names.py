@@ -17,8 +17,9 @@ SYMMETRIC_OBJ_IDS: dict[str, list[int]] = {"lm": [3, 7, 10, 11], "lmo": [10, 11]
 _OBJ_RE = re.compile(r"^obj_(\d+)$")
 
 
-def resolve_obj(name: str | int, extra_names: dict[str, int] | None = None) -> int:
-    """Object id from `ape`, `1` or `obj_000001` (extra_names: dataset-specific names)."""
+def resolve_obj(name: str | int, names: dict[str, int] | None = None) -> int:
+    """Object id from a name, `1` or `obj_000001`. Names come from `names` alone (a dataset's
+    own, see `bop.dataset.dataset_obj_names`); without it, from the LINEMOD table."""
     if isinstance(name, int):
         return name
     s = str(name).strip().lower()
@@ -27,13 +28,16 @@ def resolve_obj(name: str | int, extra_names: dict[str, int] | None = None) -> i
     m = _OBJ_RE.match(s)
     if m:
         return int(m.group(1))
-    names = dict(LM_NAME2ID)
-    if extra_names:
-        names.update({k.lower(): v for k, v in extra_names.items()})
-    if s in names:
-        return names[s]
-    raise ValueError(f"unknown object {name!r} (use a name such as 'ape', an id such as 1, "
-                     f"or 'obj_000001')")
+    table = LM_NAME2ID if names is None else {k.lower(): v for k, v in names.items()}
+    if s in table:
+        return table[s]
+    defined = ", ".join(sorted(table)) if table else "none (it has no dataset_info.json)"
+    raise ValueError(f"unknown object {name!r}: the dataset's names are {defined}; or give an "
+                     "id such as 1 or obj_000001")
+
+
+# Known BOP datasets without a dataset_info.json, by their root folder's name: their names.
+KNOWN_DATASET_NAMES: dict[str, dict[str, int]] = {"lm": LM_NAME2ID, "lmo": LM_NAME2ID}
 
 
 def obj_unit(obj_id: int) -> str:

@@ -9,8 +9,7 @@ from pathlib import Path
 
 import click
 
-from sgpose_cli.cli.common import AppContext, step_options
-from sgpose_cli.steps.engine import StepEngine, Unit
+from sgpose_cli.cli.common import AppContext, split_objs, step_context, step_options
 
 
 @click.command("eval")
@@ -21,55 +20,23 @@ from sgpose_cli.steps.engine import StepEngine, Unit
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="Targets file [default: DATASET/test_targets_bop19.json, "
                                  "else every GT instance].")
-@click.option("--objects", multiple=True, help="Restrict to these objects (name or id).")
+@click.option("--obj", "--objects", "objs", multiple=True,
+              help="Restrict to these objects: name, id or obj_XXXXXX; repeatable or "
+                   "comma-separated.")
 @click.option("--out", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Report folder [default: WORKSPACE/eval/<results name>].")
 @step_options
 @click.pass_context
 def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path,
-             targets_path: Path | None, objects: tuple[str, ...], out: Path | None,
-             force: bool, dry_run: bool, as_json: bool, checksum: bool) -> None:
+             targets_path: Path | None, objs: tuple[str, ...], out: Path | None,
+             force: bool, dry_run: bool, as_json: bool, checksum: bool, wait: bool) -> None:
     """Score pose estimates against the dataset's GT as bop_toolkit does."""
-    from sgpose_cli.bop.dataset import dataset_obj_names
-    from sgpose_cli.bop.io import BopDataset
-    from sgpose_cli.bop.names import obj_label, resolve_obj
-    from sgpose_cli.metrics.evaluate import evaluate, summary_json, write_reports
+    from sgpose_cli.pipeline.evaluate import run_eval
 
     app: AppContext = ctx.obj
     t0 = time.time()
-    ds = BopDataset(dataset)
-    names = dataset_obj_names(ds)
-    try:
-        obj_ids = [resolve_obj(o, names) for o in objects] or None
-    except ValueError as e:
-        raise click.BadParameter(str(e), param_hint="--objects") from None
-    out = out or app.workspace / "eval" / results_path.stem
-    label = {v: k for k, v in names.items()}
-    holder: dict = {}
-
-    def run() -> dict:
-        res = evaluate(dataset, split, results_path, targets_path, obj_ids)
-        paths = write_reports(res, out, {o: obj_label(o, label) for o in res["per_object"]})
-        holder["doc"] = {**summary_json(res), "reports": paths}
-        return {"summary": res["summary"], "reports": paths}
-
-    unit = Unit(name=results_path.stem,
-                params={"dataset": str(ds.root.resolve()), "split": split,
-                        "targets": str(targets_path), "objects": obj_ids},
-                inputs=[results_path] + ([targets_path] if targets_path else []),
-                outputs=[out / "summary.json"], run=run)
-    eng = StepEngine(app.workspace, "eval", force=force, dry_run=dry_run, checksum=checksum)
-    res = eng.run([unit])[0]
-    if res.status == "done":
-        from sgpose_cli.steps.config import save_run_config
-        save_run_config(app.workspace, "eval", {**unit.params, "results": str(results_path)})
-    if dry_run:
-        doc = {"step": "eval", "status": "dry-run", "unit": res.unit, "plan": res.status,
-               "reason": res.reason}
-    elif res.status == "skipped":
-        doc = {**json.loads((out / "summary.json").read_text()), "status": "skipped"}
-    else:
-        doc = {**holder["doc"], "status": "ok"}
+    res, doc, label = run_eval(step_context(app, force, dry_run, checksum, wait), dataset,
+                               results_path, split, targets_path, split_objs(objs), out)
     doc["elapsed_s"] = round(time.time() - t0, 3)
     if as_json:
         sys.stdout.write(json.dumps(doc, default=str) + "\n")

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from sgpose_cli.cli.common import (AppContext, ProgressBars, echo_info, explicit_values, report,
-                                   step_flags, step_options)
+                                   split_objs, step_context, step_options)
 
 # CLI options that set a config key of the same name; --no-X flags switch X off
 CONFIG_OPTIONS = ("iterations", "resolution", "init", "seed")
@@ -38,7 +38,7 @@ OFF_FLAGS = ("warp", "geo", "normal", "prune")
 @step_options
 @click.pass_context
 def reconstruct_cmd(ctx: click.Context, objs, views_file, preset, eval_model, force, dry_run,
-                    as_json, checksum, **_options) -> None:
+                    as_json, checksum, wait, **_options) -> None:
     """Train the object Gaussian from the selected views; write splats/obj_XXXXXX/."""
     from sgpose_cli.pipeline.reconstruct import run_reconstruct
 
@@ -48,7 +48,7 @@ def reconstruct_cmd(ctx: click.Context, objs, views_file, preset, eval_model, fo
     cli = {k: given[k] for k in CONFIG_OPTIONS if given.get(k) is not None}
     cli.update({k: False for k in OFF_FLAGS if given.get(f"no_{k}")})
     with ProgressBars(app, as_json) as bars:
-        run = run_reconstruct(app.workspace, list(objs), cli, preset, views_file, eval_model,
-                              step_flags(force, dry_run, checksum), bars)
+        run = run_reconstruct(step_context(app, force, dry_run, checksum, wait, bars),
+                              split_objs(objs), cli, preset, views_file, eval_model)
     report(app, "reconstruct", run.results, as_json, t0, human=lambda: echo_info(run.results),
            dry_run=dry_run, outputs=run.outputs)

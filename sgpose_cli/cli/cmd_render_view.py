@@ -25,12 +25,16 @@ def render_view_cmd(model: Path, camera: Path, pose: Path, out: Path, png: Path 
     """Render one view of a splat file: every map of the surfel rasterizer."""
     from sgpose_cli.bop import io
     from sgpose_cli.splat.ply import read_splat_ply
-    from sgpose_cli.splat.view import load_camera_json, load_pose_json, render_view, view_sheet
+    from sgpose_cli.splat.view import (load_camera_json, load_pose_json, pose_units_warning,
+                                       render_view, view_sheet)
     from sgpose_cli.steps.atomic import atomic_write_bytes
 
     K, w, h = load_camera_json(camera)
     R, t = load_pose_json(pose)
     m = read_splat_ply(model)
+    warn = pose_units_warning(m, t)
+    if warn:
+        click.echo(f"sgpose: warning: {pose}: {warn}", err=True)
     maps = render_view(m, K, w, h, R, t)
     buf = _io.BytesIO()
     np.savez_compressed(buf, **maps)

@@ -15,21 +15,28 @@ from sgpose_cli.cli.common import AppContext
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout.")
 @click.pass_obj
 def status_cmd(app: AppContext, as_json: bool) -> None:
-    """Show each step and unit of the workspace with its done-marker."""
+    """Show each step and unit of the workspace with its done-marker, and any temporaries an
+    interrupted run left (the unit's next run removes them)."""
+    from sgpose_cli.steps.atomic import find_tmp
     from sgpose_cli.steps.engine import list_markers
 
     markers = list_markers(app.workspace)
     rows = [{"step": m.get("step"), "unit": m.get("unit"), "finished": m.get("finished"),
-             "params_hash": (m.get("params_hash") or "")[:12], "broken": m.get("broken", False)}
-            for m in markers]
+             "params_hash": str(m.get("params_hash") or "")[:12],
+             "broken": m.get("broken", False)} for m in markers]
+    stale = [str(p) for p in find_tmp(app.workspace)]
     if as_json:
-        sys.stdout.write(json.dumps({"workspace": str(app.workspace), "units": rows}) + "\n")
+        sys.stdout.write(json.dumps({"workspace": str(app.workspace), "units": rows,
+                                     "stale_temporaries": stale}) + "\n")
         return
     if not rows:
         click.echo(f"no step has run in {app.workspace}")
     for r in rows:
-        flag = " (broken marker)" if r["broken"] else ""
+        flag = " (broken marker: the unit runs again)" if r["broken"] else ""
         click.echo(f"{r['step']:<14} {r['unit']:<28} done {r['finished']}{flag}")
+    for p in stale:
+        click.echo(f"stale temporary: {p} (left by an interrupted run; removed when its unit "
+                   "runs again)")
 
 
 @click.command("validate")

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from sgpose_cli.cli.common import (AppContext, explicit_values, report, step_flags,
-                                   step_options)
+from sgpose_cli.cli.common import (AppContext, explicit_values, report, split_objs,
+                                   step_context, step_options)
 
 
 @click.command("select-views")
@@ -18,7 +18,8 @@ from sgpose_cli.cli.common import (AppContext, explicit_values, report, step_fla
               help="Scene id [default: the split's only scene].")
 @click.option("--obj", "objs", multiple=True, required=True,
               help="Object: name (ape), id (1) or obj_000001; repeatable.")
-@click.option("--n", type=click.IntRange(1), default=10, show_default=True)
+@click.option("--n", "-n", "n", type=click.IntRange(1), default=10, show_default=True,
+              help="How many views to select.")
 @click.option("--strategy", type=click.Choice(["uniform", "random", "max-rotation", "max-iou"]),
               default="uniform", show_default=True)
 @click.option("--min-visib", type=click.FloatRange(0, 1), default=0.9, show_default=True)
@@ -27,14 +28,14 @@ from sgpose_cli.cli.common import (AppContext, explicit_values, report, step_fla
 @click.pass_context
 def select_views_cmd(ctx: click.Context, dataset: Path, split: str, scene: int | None,
                      objs: tuple[str, ...], force: bool, dry_run: bool, as_json: bool,
-                     checksum: bool, **_options) -> None:
+                     checksum: bool, wait: bool, **_options) -> None:
     """Pick N views of each object for reconstruction; write views/obj_XXXXXX/views.json."""
     from sgpose_cli.pipeline.select_views import run_select_views
 
     app: AppContext = ctx.obj
     t0 = time.time()
-    run = run_select_views(app.workspace, dataset, list(objs), explicit_values(ctx), split,
-                           scene, step_flags(force, dry_run, checksum))
+    run = run_select_views(step_context(app, force, dry_run, checksum, wait), dataset,
+                           split_objs(objs), explicit_values(ctx), split, scene)
 
     def human() -> None:
         for r in run.results:

@@ -30,19 +30,26 @@ class AppContext:
     def log(self, msg: str) -> None:
         """A log line on stderr (suppressed by -q)."""
         if not self.quiet:
-            self.console.print(msg, highlight=False)
+            self.console.print(msg, highlight=False, markup=False, soft_wrap=True)
 
 
 def step_options(f: Callable) -> Callable:
-    """--force, --dry-run, --json and --checksum, shared by every step."""
+    """--force, --wait, --dry-run, --json and --checksum, shared by every step."""
     f = click.option("--checksum", is_flag=True,
                      help="Fingerprint inputs by sha256 instead of size+mtime.")(f)
     f = click.option("--json", "as_json", is_flag=True,
                      help="Print one JSON document on stdout.")(f)
-    f = click.option("--dry-run", "-n", is_flag=True,
+    f = click.option("--dry-run", is_flag=True,
                      help="Show what would run (todo/skip/stale per unit) and exit 0.")(f)
+    f = click.option("--wait", is_flag=True,
+                     help="Wait for another sgpose process writing the same unit.")(f)
     f = click.option("--force", is_flag=True, help="Redo the selected units.")(f)
     return f
+
+
+def split_objs(objs: tuple[str, ...] | list[str]) -> list[str]:
+    """--obj values, repeatable or comma-separated (`--obj ape,can --obj cat`)."""
+    return [o.strip() for v in objs for o in str(v).split(",") if o.strip()]
 
 
 def explicit_values(ctx: click.Context) -> dict[str, Any]:
@@ -80,11 +87,13 @@ class ProgressBars:
         self.bars.__exit__(*exc)
 
 
-def step_flags(force: bool, dry_run: bool, checksum: bool):
-    """The pipeline's StepFlags of the shared step options."""
-    from sgpose_cli.pipeline.common import StepFlags
+def step_context(app: AppContext, force: bool, dry_run: bool, checksum: bool, wait: bool,
+                 progress=None):
+    """The pipeline's StepContext: the workspace, the shared step flags, logs on stderr."""
+    from sgpose_cli.pipeline.common import StepContext, no_progress
 
-    return StepFlags(force=force, dry_run=dry_run, checksum=checksum)
+    return StepContext(app.workspace, force=force, dry_run=dry_run, checksum=checksum,
+                       wait=wait, log=app.log, progress=progress or no_progress)
 
 
 def echo_info(results: list[UnitResult]) -> None:

@@ -1,11 +1,15 @@
 """Entry point `sgpose`: global options, the registered commands, exit codes.
 
 Exit codes: 0 success or already done, 1 runtime error, 2 usage error, 3 invalid input data,
-130 interrupted. Errors are one line on stderr (a traceback only with -v).
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM); either leaves no temporary behind.
+Errors are one line on stderr (a traceback only with -v); with --json also one JSON document
+on stdout.
 """
 
 from __future__ import annotations
 
+import json
+import signal
 import sys
 import traceback
 from pathlib import Path
@@ -47,23 +51,44 @@ def _register() -> None:
 _register()
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every atomic write cleans up as on Ctrl-C."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise Terminated()
+
+
+def _error_json(args: list[str], code: int, message: str) -> None:
+    """With --json, an error too is one JSON document on stdout."""
+    if "--json" in args:
+        sys.stdout.write(json.dumps({"status": "error", "exit": code, "message": message})
+                         + "\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI and map every outcome to the documented exit code."""
-    verbose = "-v" in (argv or sys.argv[1:]) or "--verbose" in (argv or sys.argv[1:])
+    args = list(sys.argv[1:] if argv is None else argv)
+    verbose = "-v" in args or "--verbose" in args
+    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    message = ""
     try:
-        rv = cli.main(args=argv, prog_name="sgpose", standalone_mode=False)
+        rv = cli.main(args=args, prog_name="sgpose", standalone_mode=False)
         code = rv if isinstance(rv, int) else 0
     except (KeyboardInterrupt, click.exceptions.Abort):
+        message, code = "interrupted", 130
         click.echo("sgpose: interrupted", err=True)
-        code = 130
+    except Terminated:
+        message, code = "terminated (SIGTERM)", 143
+        click.echo("sgpose: terminated", err=True)
     except click.ClickException as e:
         e.show()
-        code = e.exit_code
+        message, code = e.format_message(), e.exit_code
     except SgposeError as e:
         if verbose:
             traceback.print_exc()
         click.echo(f"sgpose: error: {e}", err=True)
-        code = e.exit_code
+        message, code = str(e), e.exit_code
     except BrokenPipeError:
         sys.stderr.close()
         code = 1
@@ -71,7 +96,11 @@ def main(argv: list[str] | None = None) -> int:
         if verbose:
             traceback.print_exc()
         click.echo(f"sgpose: error: {type(e).__name__}: {e}", err=True)
-        code = 1
+        message, code = f"{type(e).__name__}: {e}", 1
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    if code and message:
+        _error_json(args, code, message)
     if argv is None:
         sys.stdout.flush()
         sys.exit(code)

@@ -29,10 +29,27 @@ class ExampleConfig:
     """Parameters of `sgpose make-example`."""
 
     n_images: int = 60
+    """Images in the test scene."""
     seed: int = 0
-    p_close_pair: float = 0.4   # share of images where the two objects overlap
-    p_distractor: float = 0.3   # share of images with the unannotated occluder in front
-    noise_sigma: float = 2.0    # sensor noise, 8-bit levels
+    """Seed of poses, backgrounds and noise."""
+    p_close_pair: float = 0.4
+    """Share of images where the two objects overlap."""
+    p_distractor: float = 0.3
+    """Share of images with the unannotated occluder in front."""
+    noise_sigma: float = 2.0
+    """Sensor noise, 8-bit levels."""
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, message) for values the generator cannot use."""
+        out = []
+        if self.n_images < 1:
+            out.append(("n_images", f"must be at least 1, got {self.n_images}"))
+        for k in ("p_close_pair", "p_distractor"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                out.append((k, f"must be a share in [0, 1], got {getattr(self, k)}"))
+        if self.noise_sigma < 0:
+            out.append(("noise_sigma", f"must be >= 0, got {self.noise_sigma}"))
+        return out
 
 
 def _background(rng: np.random.Generator) -> np.ndarray:

@@ -82,4 +82,11 @@ def compare_gt_info(stored: dict, rendered: dict, tol: int = BBOX_TOL_PX) -> dic
 class MasksConfig:
     """Defaults of `sgpose masks`."""
 
-    backend: str = "zbuffer"   # zbuffer (compiled rasterizer) or raycast (embree)
+    backend: str = "zbuffer"
+    """zbuffer (the compiled rasterizer) or raycast (embree)."""
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, message) for values the step cannot use."""
+        if self.backend not in ("zbuffer", "raycast"):
+            return [("backend", f"must be zbuffer or raycast, got {self.backend!r}")]
+        return []

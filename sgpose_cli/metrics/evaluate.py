@@ -61,12 +61,51 @@ def symmetric_ids(ds: io.BopDataset, models_info: dict[int, dict]) -> set[int]:
     return sym
 
 
+def dataset_obj_ids(ds: io.BopDataset) -> list[int]:
+    """Object ids a dataset has models for (models_eval/ or models/)."""
+    for eval_models in (True, False):
+        p = ds.models_dir(eval_models) / "models_info.json"
+        if p.is_file():
+            return sorted(io.load_models_info(p))
+    return []
+
+
+def results_warnings(ests: list[dict[str, Any]], diameters: dict[int, float],
+                     dataset_objs: set[int]) -> list[str]:
+    """What a results file probably got wrong though it parses: objects the dataset lacks,
+    duplicate rows, translations in metres (BOP files are mm)."""
+    out = []
+    unknown = sorted({e["obj_id"] for e in ests} - dataset_objs)
+    if unknown:
+        lines = [e["line"] for e in ests if e["obj_id"] == unknown[0]][:3]
+        out.append(f"obj_id {unknown[0]} (lines {lines}) is not an object of the dataset"
+                   + (f" (nor {unknown[1:]})" if len(unknown) > 1 else "")
+                   + ": those rows are not scored")
+    seen: dict[tuple, int] = {}
+    dups = []
+    for e in ests:
+        key = (e["scene_id"], e["im_id"], e["obj_id"], e["R"].tobytes(), e["t"].tobytes())
+        if key in seen:
+            dups.append((e["line"], seen[key]))
+        seen.setdefault(key, e["line"])
+    if dups:
+        out.append(f"{len(dups)} duplicate rows (line {dups[0][0]} repeats line {dups[0][1]})")
+    tn = np.median([float(np.linalg.norm(e["t"])) for e in ests])
+    diam = np.median([diameters[e["obj_id"]] for e in ests if e["obj_id"] in diameters] or [0])
+    if diam > 0 and tn < 0.05 * diam:
+        out.append(f"translations look like metres: median |t| {tn:.3g} against a median "
+                   f"object diameter of {diam:.1f} mm (BOP results are in mm)")
+    return out
+
+
 def evaluate(dataset: Path, split: str, results_path: Path, targets_path: Path | None = None,
              objects: list[int] | None = None) -> dict[str, Any]:
     """Score a BOP results CSV; returns the score dict (see `bop_eval.score`) plus inputs."""
     ds = io.BopDataset(dataset)
     gt, files, (width, height) = load_gt(ds, split)
     ests = load_results(results_path, known_images=set(gt))
+    if not ests:
+        raise InvalidInputError(results_path, "holds no estimates (empty, or a header only)")
     tpath = targets_path or ds.targets_path()
     if tpath.is_file():
         targets = io.load_targets(tpath)
@@ -93,9 +132,11 @@ def evaluate(dataset: Path, split: str, results_path: Path, targets_path: Path |
         add_vsd = _vsd_adder(ds, split, gt, models, {o: d.diameter for o, d in odata.items()},
                              width, height)
     res = score(ests, targets, gt, odata, width, add_vsd=add_vsd)
+    res["warnings"] = results_warnings(ests, {o: d.diameter for o, d in odata.items()},
+                                       set(dataset_obj_ids(ds)))
     if has_depth:
         res["vsd"] = f"computed (delta {VSD_DELTA_MM} mm, tau 0.05..0.50 x diameter)"
-        res["bop19_ar"] = res["summary"]["bop19_ar"]
+        res["bop19_ar"] = res["summary"].get("bop19_ar")   # None when nothing was matched
         res["bop19_ar_note"] = "AR = mean(AR_VSD, AR_MSSD, AR_MSPD)"
     else:
         res["vsd"] = "skipped: the dataset has no depth images"
@@ -161,6 +202,7 @@ def summary_json(res: dict[str, Any]) -> dict[str, Any]:
             "vsd": res["vsd"], "bop19_ar": res["bop19_ar"],
             "bop19_ar_note": res["bop19_ar_note"],
             "symmetric_objects": res["symmetric_objects"],
+            "warnings": res.get("warnings", []),
             "thresholds": {"mssd_x_diameter": res["curves"]["mssd"]["thresholds"],
                            "mspd_px": res["curves"]["mspd"]["thresholds"],
                            "add_s": 0.1, "proj_px": 5, "re_deg": 5, "te_mm": 50}}

@@ -8,7 +8,7 @@ from typing import Any, Callable, Iterable
 
 from sgpose_cli.bop.names import resolve_obj
 from sgpose_cli.errors import UsageError
-from sgpose_cli.steps.engine import UnitResult
+from sgpose_cli.steps.engine import StepEngine, UnitResult
 
 # progress(task, completed, total, status): one call per update of a unit's work
 Progress = Callable[[str, int, int, str], None]
@@ -18,16 +18,34 @@ def no_progress(task: str, completed: int, total: int, status: str) -> None:
     """A progress callback that shows nothing."""
 
 
-@dataclass
-class StepFlags:
-    """The flags every step takes."""
+def no_log(msg: str) -> None:
+    """A log callback that shows nothing."""
 
+
+@dataclass
+class StepContext:
+    """Where a step runs and how: the workspace, the flags every step takes, and where its
+    log lines and progress go."""
+
+    workspace: Path
+    """Workspace root (outputs, .sgpose/ markers and run configs)."""
     force: bool = False
     """Redo the selected units even when up to date."""
     dry_run: bool = False
     """Only report what would run."""
     checksum: bool = False
     """Fingerprint inputs by sha256 instead of size + mtime."""
+    wait: bool = False
+    """Wait for another process that holds a unit's lock instead of stopping."""
+    log: Callable[[str], None] = no_log
+    """One log line (the CLI prints it on stderr)."""
+    progress: Progress = no_progress
+    """Progress of a unit's work."""
+
+    def engine(self, step: str) -> StepEngine:
+        """The step engine of `step` with these flags."""
+        return StepEngine(self.workspace, step, force=self.force, dry_run=self.dry_run,
+                          checksum=self.checksum, wait=self.wait, log=self.log)
 
 
 @dataclass

@@ -7,18 +7,21 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from sgpose_cli.bop.names import obj_unit
-from sgpose_cli.errors import UsageError
-from sgpose_cli.pipeline.common import (Progress, StepFlags, StepRun, no_progress,
-                                        resolve_objs)
-from sgpose_cli.recon.checkpoint import ckpt_path
+from sgpose_cli.errors import InvalidInputError, UsageError
+from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
+from sgpose_cli.recon.checkpoint import ckpt_path, resume_iteration
+from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.config import preset as make_preset
 from sgpose_cli.recon.run import ReconResult, reconstruct, write_metrics
 from sgpose_cli.steps.config import resolve_checked, save_run_config
-from sgpose_cli.steps.engine import StepEngine, Unit
+from sgpose_cli.steps.engine import Unit
 from sgpose_cli.views.views_file import load_views, views_path, workspace_obj_names
 
 SUMMARY_KEYS = ("surfels", "train_minutes", "heldout_psnr", "heldout_mask_iou")
+MIN_SURFELS_OUT = 16   # fewer in a finished model means the run broke
 
 
 def splat_dir(workspace: Path, obj_id: int) -> Path:
@@ -45,40 +48,80 @@ def score(res: ReconResult, eval_model: Path) -> dict:
     return res.metrics
 
 
-def run_reconstruct(workspace: Path, objs: list[str], cli_values: dict[str, Any],
+def splat_problems(path: Path) -> list[str]:
+    """What makes a written splat PLY unusable: unreadable, too few surfels, non-finite values."""
+    from sgpose_cli.splat.ply import read_splat_ply
+
+    try:
+        m = read_splat_ply(path)
+    except (OSError, ValueError, InvalidInputError) as e:
+        return [f"{path.name} cannot be read back: {e}"]
+    if len(m.means) < MIN_SURFELS_OUT:
+        return [f"{path.name} has {len(m.means)} surfels (fewer than {MIN_SURFELS_OUT})"]
+    for name in ("means", "scales", "quats", "opacities", "sh"):
+        v = getattr(m, name).reshape(len(m.means), -1)
+        bad = int((~np.isfinite(v)).any(1).sum())
+        if bad:
+            return [f"{path.name}: {bad} of {len(m.means)} surfels have non-finite {name}"]
+    return []
+
+
+def object_ids(workspace: Path, objs: list[str]) -> list[int]:
+    """Ids of the requested objects from the names the workspace's views files' datasets
+    define; a name no views file defines says which command writes one."""
+    names = workspace_obj_names(workspace)
+    if not names and any(not str(o).strip().lower().replace("obj_", "").isdigit()
+                         for o in objs):
+        raise UsageError(f"no views file in {Path(workspace) / 'views'} defines object names: "
+                         f"run `sgpose select-views --dataset DIR --obj {objs[0]}` first, or "
+                         "give an id such as 1 or obj_000001")
+    return resolve_objs(objs, names)
+
+
+def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any],
                     preset: str = "cpu", views_file: Path | None = None,
-                    eval_model: Path | None = None, flags: StepFlags = StepFlags(),
-                    progress: Progress = no_progress) -> StepRun:
+                    eval_model: Path | None = None) -> StepRun:
     """Reconstruct each object from its views file (config: CLI > env > sgpose.toml > preset)."""
-    cfg = resolve_checked("reconstruct", make_preset(preset), cli_values, workspace)
-    obj_ids = resolve_objs(objs, workspace_obj_names(workspace))
+    ws = ctx.workspace
+    cfg: ReconConfig = resolve_checked("reconstruct", make_preset(preset), cli_values, ws,
+                                       ctx.log)
+    obj_ids = object_ids(ws, objs)
     if views_file is not None and len(obj_ids) > 1:
         raise UsageError("--views names one object's views file; give one --obj")
+    if eval_model is not None and not Path(eval_model).is_file():
+        raise InvalidInputError(eval_model, "eval model (GT mesh) not found")
 
     def make_unit(obj_id: int) -> Unit:
-        vf = views_file or views_path(workspace, obj_id)
-        out = splat_dir(workspace, obj_id)
+        vf = Path(views_file or views_path(ws, obj_id))
+        out = splat_dir(ws, obj_id)
         name = obj_unit(obj_id)
 
         def run() -> dict:
-            doc = load_views(vf)
-            res = reconstruct(doc, out, cfg, lambda rec: progress(
+            if not vf.is_file():
+                raise InvalidInputError(vf, f"views file of {name} is missing: `sgpose "
+                                            f"select-views --obj {obj_id}` writes it")
+            res = reconstruct(load_views(vf), out, cfg, lambda rec: ctx.progress(
                 f"reconstruct {name}", rec["it"], cfg.iterations,
                 f"loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.1f} "
                 f"surfels {rec['surfels']}"))
             return summary(score(res, eval_model) if eval_model is not None else res.metrics)
 
-        return Unit(name=name, params={**dataclasses.asdict(cfg), "views": str(vf),
+        def note() -> str:
+            it = 0 if ctx.force else resume_iteration(ckpt_path(out), cfg)
+            return (f"resuming {name} at iteration {it}/{cfg.iterations} from "
+                    f"{ckpt_path(out)}") if it else ""
+
+        return Unit(name=name, params={**dataclasses.asdict(cfg), "views": str(vf.resolve()),
                                        "eval_model": str(eval_model)},
                     inputs=[vf], outputs=[out / "point_cloud.ply", out / "metrics.json"],
-                    run=run, seed=cfg.seed)
+                    run=run, seed=cfg.seed, note=note,
+                    verify=lambda: splat_problems(out / "point_cloud.ply"))
 
-    eng = StepEngine(workspace, "reconstruct", force=flags.force, dry_run=flags.dry_run,
-                     checksum=flags.checksum)
-    if flags.force and not flags.dry_run:   # a forced run starts over instead of resuming
+    eng = ctx.engine("reconstruct")
+    if ctx.force and not ctx.dry_run:   # a forced run starts over instead of resuming
         for o in obj_ids:
-            ckpt_path(splat_dir(workspace, o)).unlink(missing_ok=True)
+            ckpt_path(splat_dir(ws, o)).unlink(missing_ok=True)
     results = eng.run([make_unit(o) for o in obj_ids])
-    if not flags.dry_run:
-        save_run_config(workspace, "reconstruct", cfg)
-    return StepRun(results, {"splats": [str(splat_dir(workspace, o)) for o in obj_ids]})
+    if not ctx.dry_run:
+        save_run_config(ws, "reconstruct", cfg)
+    return StepRun(results, {"splats": [str(splat_dir(ws, o)) for o in obj_ids]})

@@ -9,9 +9,9 @@ from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import dataset_obj_names, load_scene
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError, UsageError
-from sgpose_cli.pipeline.common import StepFlags, StepRun, resolve_objs
+from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
 from sgpose_cli.steps.config import resolve_checked, save_run_config
-from sgpose_cli.steps.engine import StepEngine, Unit
+from sgpose_cli.steps.engine import Unit
 from sgpose_cli.views import select as sel
 from sgpose_cli.views import views_file
 from sgpose_cli.views.views_file import build_views_doc, views_path, write_views
@@ -46,11 +46,12 @@ def select_one(ds: io.BopDataset, split: str, scene, obj_id: int, cfg: sel.Selec
             "views_file": str(out)}
 
 
-def run_select_views(workspace: Path, dataset: Path, objs: list[str], cli_values: dict,
-                     split: str = "test", scene_id: int | None = None,
-                     flags: StepFlags = StepFlags()) -> StepRun:
+def run_select_views(ctx: StepContext, dataset: Path, objs: list[str], cli_values: dict,
+                     split: str = "test", scene_id: int | None = None) -> StepRun:
     """Pick the sparse reconstruction views of each object (config: CLI > env > toml)."""
-    cfg = resolve_checked("select-views", sel.SelectViewsConfig(), cli_values, workspace)
+    workspace = ctx.workspace
+    cfg = resolve_checked("select-views", sel.SelectViewsConfig(), cli_values, workspace,
+                          ctx.log)
     ds = io.BopDataset(dataset)
     scene_id = only_scene(ds, split) if scene_id is None else scene_id
     scene = load_scene(ds, split, scene_id, need_info=True)
@@ -64,9 +65,7 @@ def run_select_views(workspace: Path, dataset: Path, objs: list[str], cli_values
                     inputs=[scene.gt_path, scene.info_path], outputs=[out],
                     run=lambda: select_one(ds, split, scene, obj_id, cfg, out), seed=cfg.seed)
 
-    eng = StepEngine(workspace, "select-views", force=flags.force, dry_run=flags.dry_run,
-                     checksum=flags.checksum)
-    results = eng.run([make_unit(o) for o in obj_ids])
-    if not flags.dry_run:
+    results = ctx.engine("select-views").run([make_unit(o) for o in obj_ids])
+    if not ctx.dry_run:
         save_run_config(workspace, "select-views", cfg, {"dataset": str(dataset)})
     return StepRun(results, {"views": [str(views_path(workspace, o)) for o in obj_ids]})

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from sgpose_cli.steps.config import with_values
+from sgpose_cli.steps.config import flat_values, with_values
 
 FULL = 30000.0  # the paper's / 2DGS's schedule length, to express milestones as fractions
 
@@ -214,10 +214,8 @@ class ReconConfig:
 
     def problems(self) -> list[tuple[str, str]]:
         """(key, message) for values that would silently switch a part off or make no sense."""
-        out = []
+        out = _range_problems(self)
         lo, wp, dn, pr = self.loss, self.warping, self.densify, self.pruning
-        if self.iterations < 1:
-            out.append(("iterations", f"must be at least 1, got {self.iterations}"))
         for k, v in (("geo_from", lo.geo_from), ("normal_from", lo.normal_from),
                      ("warp_at", wp.warp_at), ("warp_until", wp.warp_until),
                      ("warp_share", wp.warp_share), ("densify_from", dn.densify_from),
@@ -241,6 +239,59 @@ class ReconConfig:
     def at(self, frac: float) -> int:
         """The iteration of a milestone given as a fraction of the total."""
         return max(1, int(round(frac * self.iterations)))
+
+
+def _range_problems(c: ReconConfig) -> list[tuple[str, str]]:
+    """Values outside the range their part can use (each key once, in field order)."""
+    d, sd, o, lo, w, dn, pr = (c.data, c.seeding, c.optim, c.loss, c.warping, c.densify,
+                               c.pruning)
+    rules = [
+        ("preset", c.preset in PRESETS, f"one of {', '.join(PRESETS)}"),
+        ("iterations", c.iterations >= 1, "at least 1"),
+        ("checkpoint_every", c.checkpoint_every >= 1, "at least 1"),
+        ("log_every", c.log_every >= 1, "at least 1"),
+        ("resolution", d.resolution == 0 or d.resolution >= 16, "0 (native) or at least 16 px"),
+        ("min_resolution", d.min_resolution >= 0, ">= 0 px"),
+        ("crop_pad", d.crop_pad >= 0, ">= 0"),
+        ("init", sd.init in ("cuboid", "sfm"), "cuboid or sfm"),
+        ("n_init", sd.n_init >= 16, "at least 16 points"),
+        ("carve_grid", sd.carve_grid >= 8, "at least 8 voxels per side"),
+        ("carve_margin", sd.carve_margin >= 0, ">= 0"),
+        ("init_opacity", 0 < sd.init_opacity < 1, "in (0, 1)"),
+        ("init_scale_mult", sd.init_scale_mult > 0, "> 0"),
+        ("sh_degree", 0 <= o.sh_degree <= 3, "0 to 3"),
+        ("sh_every", 0 < o.sh_every <= 1, "a fraction of the run in (0, 1]"),
+        *[(k, getattr(o, k) > 0, "> 0") for k in ("lr_means", "lr_means_final", "lr_sh0",
+                                                  "lr_shN", "lr_opacity", "lr_scales",
+                                                  "lr_quats")],
+        *[(k, getattr(lo, k) >= 0, ">= 0") for k in ("lambda_dssim", "lambda_geo",
+                                                     "lambda_normal")],
+        ("lambda_dssim", lo.lambda_dssim <= 1, "<= 1 (a share of L_image)"),
+        ("warp_per_view", w.warp_per_view >= 0, ">= 0"),
+        ("warp_depth_tol", w.warp_depth_tol >= 0, ">= 0"),
+        ("warp_rot_std_deg", w.warp_rot_std_deg >= 0, ">= 0 deg"),
+        ("warp_rot_max_deg", w.warp_rot_max_deg >= 0, ">= 0 deg"),
+        ("warp_t_std_m", len(w.warp_t_std_m) == 3 and min(w.warp_t_std_m) >= 0,
+         "three values >= 0 (m)"),
+        ("densify_every", dn.densify_every >= 1, "at least 1"),
+        *[(k, getattr(dn, k) >= 0, ">= 0") for k in ("densify_grad", "percent_dense",
+                                                     "split_size_frac")],
+        ("prune_opacity", 0 <= dn.prune_opacity < 1, "in [0, 1)"),
+        ("max_screen_frac", dn.max_screen_frac > 0, "> 0"),
+        ("max_world_frac", dn.max_world_frac > 0, "> 0"),
+        ("opacity_reset_every", 0 <= dn.opacity_reset_every <= 1, "a fraction in [0, 1]"),
+        ("max_surfels", dn.max_surfels >= 256, "at least 256"),
+        ("prune_percentile", 0 <= pr.prune_percentile <= 100, "in [0, 100]"),
+        ("prune_mode", pr.prune_mode in ("peak", "front"), "peak or front"),
+        ("hidden_weight_px", pr.hidden_weight_px >= 0, ">= 0 px"),
+    ]
+    out, seen = [], set()
+    for key, ok, want in rules:
+        if not ok and key not in seen:
+            seen.add(key)
+            val = flat_values(c)[key]
+            out.append((key, f"must be {want}, got {val!r}"))
+    return out
 
 
 # The presets as overrides of the defaults (leaf keys). The cpu preset departs from 2DGS where

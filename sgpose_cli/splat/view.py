@@ -24,7 +24,17 @@ def load_camera_json(path: Path) -> tuple[np.ndarray, int, int]:
         if not isinstance(d, dict) or k not in d:
             raise InvalidInputError(path, "missing", key=k)
     K = io.parse_floats(path, "cam_K", d["cam_K"], 9).reshape(3, 3)
-    return K, int(d["width"]), int(d["height"])
+    size = []
+    for k in ("width", "height"):
+        v = d[k]
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 16384:
+            raise InvalidInputError(path, f"must be a whole number of pixels in 1..16384, got "
+                                          f"{v!r}", key=k)
+        size.append(v)
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise InvalidInputError(path, f"fx and fy must be > 0, got {K[0, 0]} and {K[1, 1]}",
+                                key="cam_K")
+    return K, size[0], size[1]
 
 
 def load_pose_json(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -36,6 +46,19 @@ def load_pose_json(path: Path) -> tuple[np.ndarray, np.ndarray]:
     R = io.check_rotation(path, "cam_R_m2c",
                           io.parse_floats(path, "cam_R_m2c", d["cam_R_m2c"], 9).reshape(3, 3))
     return R, io.parse_floats(path, "cam_t_m2c", d["cam_t_m2c"], 3)
+
+
+def pose_units_warning(m: SplatModel, t_mm: np.ndarray) -> str:
+    """A warning when the translation (mm) is far below the model's size: a pose in metres."""
+    s = 1000.0 / UNIT_PER_M.get(m.units, 1000.0)          # model units -> mm
+    if len(m.means) < 2:
+        return ""
+    size = float(np.linalg.norm(np.ptp(m.means, axis=0))) * s
+    dist = float(np.linalg.norm(t_mm))
+    if size > 0 and dist < 0.5 * size:
+        return (f"cam_t_m2c is {dist:.3g} mm from the camera, less than half the model's "
+                f"{size:.0f} mm size: is the pose in metres? BOP poses are in mm")
+    return ""
 
 
 def render_view(m: SplatModel, K: np.ndarray, width: int, height: int, R: np.ndarray,

@@ -195,10 +195,33 @@ def config_error(step: str, key: str, msg: str, origin: str | None, workspace: P
     return InvalidInputError(f"{step} default {key}", msg)
 
 
-def resolve_checked(step: str, defaults: Any, cli_values: dict[str, Any], workspace: Path
-                    ) -> Any:
+# Tables sgpose.toml may hold: one per step (a misspelt one would be ignored silently).
+STEP_TABLES = ("make-example", "masks", "select-views", "reconstruct", "eval",
+               "render-occluded", "export-bop", "train-pose")
+
+
+def toml_warnings(workspace: Path) -> list[str]:
+    """Tables of sgpose.toml that no step reads, with the nearest step name."""
+    import difflib
+
+    out = []
+    for name in load_workspace_toml(workspace):
+        if name not in STEP_TABLES:
+            near = difflib.get_close_matches(name.replace("_", "-"), STEP_TABLES, n=1)
+            hint = f" (did you mean [{near[0]}]?)" if near else ""
+            out.append(f"{Path(workspace) / 'sgpose.toml'}: table [{name}] is read by no step"
+                       f"{hint}; its values are ignored")
+    return out
+
+
+def resolve_checked(step: str, defaults: Any, cli_values: dict[str, Any], workspace: Path,
+                    log=None) -> Any:
     """`resolve`, then the config's own checks (`problems()`, where it has one) and finite
-    floats; the first problem is raised naming the option, variable or toml key it came from."""
+    floats; the first problem is raised naming the option, variable or toml key it came from.
+    Tables of sgpose.toml that no step reads are reported through `log`."""
+    if log is not None:
+        for w in toml_warnings(workspace):
+            log(f"warning: {w}")
     cfg, origins = resolve_with_origins(step, defaults, cli_values, workspace)
     probs = _finite_problems(cfg) + (cfg.problems() if hasattr(cfg, "problems") else [])
     for key, msg in probs[:1]:

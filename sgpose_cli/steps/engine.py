@@ -3,21 +3,38 @@
 A step (`masks`, `select-views`, ...) runs per unit (an object, a scene, a chunk). A unit is up to
 date when its marker `<ws>/.sgpose/steps/<step>/<unit>.done.json` exists, its `params_hash`
 matches and every input fingerprint (size + mtime_ns, or sha256) and every output still exists.
-Markers are written only after the unit's outputs are complete, so an interrupted unit has none
-and runs again (the pattern of make's targets and DVC's stage locks).
+Markers are written only after the unit's outputs are complete and pass the unit's own check,
+so an interrupted or broken unit has none and runs again (the pattern of make's targets and
+DVC's stage locks). While a unit runs, its process holds an advisory lock
+(`<unit>.lock`, fcntl.flock) beside the marker: a second process on the same unit waits or
+stops, instead of doing the same work over the first one's files. A unit sweeps the stale
+temporaries of its own outputs (left by a killed run) before it starts.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
 import hashlib
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from sgpose_cli import __version__
-from sgpose_cli.steps.atomic import atomic_write_text
+from sgpose_cli.errors import SgposeError
+from sgpose_cli.steps.atomic import atomic_write_text, sweep_tmp
+
+
+class UnitBusyError(SgposeError):
+    """Another process holds the unit's lock (exit 1)."""
+
+
+class OutputCheckError(SgposeError):
+    """A unit's outputs failed its own check: no done-marker is written (exit 1)."""
 
 
 def params_hash(params: dict[str, Any]) -> str:
@@ -48,6 +65,10 @@ class Unit:
     outputs: list[Path]
     run: Callable[[], dict[str, Any]]
     seed: int | None = None
+    verify: Callable[[], list[str]] | None = None
+    """Problems of the finished outputs (empty: usable); any problem keeps the marker away."""
+    note: Callable[[], str] | None = None
+    """A detail for dry runs and logs of a unit that will run (e.g. where it resumes)."""
 
 
 @dataclass
@@ -65,28 +86,56 @@ class StepEngine:
     """Decides which units of a step are up to date, runs the others, writes their markers."""
 
     def __init__(self, workspace: Path, step: str, force: bool = False, dry_run: bool = False,
-                 checksum: bool = False):
+                 checksum: bool = False, wait: bool = False,
+                 log: Callable[[str], None] | None = None):
         self.workspace = Path(workspace)
         self.step = step
         self.force = force
         self.dry_run = dry_run
         self.checksum = checksum
+        self.wait = wait
+        self.log = log or (lambda msg: None)
         self.marker_dir = self.workspace / ".sgpose" / "steps" / step
 
     def marker_path(self, unit: str) -> Path:
         return self.marker_dir / f"{unit}.done.json"
 
     def _inputs(self, unit: Unit) -> dict[str, str]:
-        return {str(p): fingerprint(p, self.checksum) for p in unit.inputs if p.exists()}
+        # resolved, so `ws/example` and its absolute spelling fingerprint alike
+        return {str(p.resolve()): fingerprint(p, self.checksum) for p in unit.inputs
+                if p.exists()}
+
+    @contextlib.contextmanager
+    def lock(self, unit: str) -> Iterator[None]:
+        """Hold the unit's advisory lock; another holder means UnitBusyError, or a wait."""
+        self.marker_dir.mkdir(parents=True, exist_ok=True)
+        path = self.marker_dir / f"{unit}.lock"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as e:
+                if e.errno not in (errno.EAGAIN, errno.EACCES):
+                    raise
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+                if not self.wait:
+                    raise UnitBusyError(f"{self.step} unit {unit} is being written by pid "
+                                        f"{holder} (pass --wait to wait for it)") from None
+                self.log(f"{self.step} {unit}: waiting for pid {holder}")
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            yield
+        finally:
+            os.close(fd)   # closing releases the lock; the file stays (deleting it would race)
 
     def check(self, unit: Unit) -> tuple[str, str]:
         """('done', '') when the unit is up to date, else ('todo'|'stale', reason)."""
         mp = self.marker_path(unit.name)
         if not mp.is_file():
             return "todo", "no done-marker"
-        try:
-            marker = json.loads(mp.read_text())
-        except (OSError, json.JSONDecodeError):
+        marker = read_marker(mp)
+        if marker is None:
             return "stale", "unreadable done-marker"
         if marker.get("params_hash") != params_hash(unit.params):
             return "stale", "parameters changed"
@@ -109,19 +158,41 @@ class StepEngine:
             if state == "done" and not self.force:
                 res = UnitResult(unit.name, "skipped", "up to date")
             elif self.dry_run:
+                why = "forced" if state == "done" else reason
+                note = unit.note() if unit.note else ""
                 res = UnitResult(unit.name, "todo" if state != "done" else "stale",
-                                 "forced" if state == "done" else reason)
+                                 f"{why}; {note}" if note else why)
             else:
-                t0 = time.time()
-                started = time.strftime("%Y-%m-%dT%H:%M:%S")
-                info = unit.run() or {}
-                elapsed = time.time() - t0
-                self._write_marker(unit, started, info)
-                res = UnitResult(unit.name, "done", reason or "forced", info, elapsed)
+                res = self._run_locked(unit, reason)
             results.append(res)
             if on_unit:
                 on_unit(res)
         return results
+
+    def _run_locked(self, unit: Unit, reason: str) -> UnitResult:
+        """Run one unit under its lock: sweep, run, check the outputs, write the marker."""
+        with self.lock(unit.name):
+            state, reason = self.check(unit)   # another process may have finished it
+            if state == "done" and not self.force:
+                return UnitResult(unit.name, "skipped", "up to date")
+            swept = sweep_tmp(unit.outputs)
+            if swept:
+                self.log(f"{self.step} {unit.name}: removed {len(swept)} stale temporaries "
+                         f"of an interrupted run ({swept[0].name} ...)")
+            if unit.note:
+                note = unit.note()
+                if note:
+                    self.log(f"{self.step} {unit.name}: {note}")
+            t0 = time.time()
+            started = time.strftime("%Y-%m-%dT%H:%M:%S")
+            info = unit.run() or {}
+            problems = unit.verify() if unit.verify else []
+            if problems:
+                raise OutputCheckError(f"{self.step} {unit.name}: {problems[0]} (no done-marker "
+                                       "written)")
+            elapsed = time.time() - t0
+            self._write_marker(unit, started, info)
+        return UnitResult(unit.name, "done", reason or "forced", info, elapsed)
 
     def _write_marker(self, unit: Unit, started: str, info: dict[str, Any]) -> None:
         marker = {
@@ -144,6 +215,16 @@ def _rel(p: Path, root: Path) -> str:
         return str(p)
 
 
+def read_marker(path: Path) -> dict[str, Any] | None:
+    """A done-marker's content, or None when it does not parse as a JSON object (a marker that
+    cannot be read means "todo", never an error)."""
+    try:
+        m = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return m if isinstance(m, dict) else None
+
+
 def list_markers(workspace: Path) -> list[dict[str, Any]]:
     """Every done-marker of a workspace, for `sgpose status`."""
     out = []
@@ -151,9 +232,7 @@ def list_markers(workspace: Path) -> list[dict[str, Any]]:
     if not root.is_dir():
         return out
     for mp in sorted(root.glob("*/*.done.json")):
-        try:
-            m = json.loads(mp.read_text())
-        except (OSError, json.JSONDecodeError):
-            m = {"step": mp.parent.name, "unit": mp.name[:-10], "broken": True}
-        out.append(m)
+        m = read_marker(mp)
+        out.append(m if m is not None else
+                   {"step": mp.parent.name, "unit": mp.name[:-10], "broken": True})
     return out

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sgpose_cli.errors import SgposeError
+from sgpose_cli.errors import UsageError
 from sgpose_cli.geometry.rotations import farthest_rotations
 
 STRATEGIES = ("uniform", "random", "max-rotation", "max-iou")
@@ -63,8 +63,8 @@ def select(cands: list[Candidate], n: int, strategy: str, min_visib: float, seed
         raise ValueError(f"unknown strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
     pool = [c for c in cands if c.visib_fract >= min_visib]
     if len(pool) < n:
-        raise SgposeError(f"only {len(pool)} annotated views have visib_fract >= {min_visib}, "
-                          f"{n} were asked for (lower --min-visib or --n)")
+        raise UsageError(f"only {len(pool)} annotated views have visib_fract >= {min_visib}, "
+                         f"{n} were asked for (lower --min-visib or --n)")
     if strategy == "uniform":
         idx = np.round(np.linspace(0, len(pool) - 1, n)).astype(int).tolist()
     elif strategy == "random":
@@ -108,6 +108,22 @@ class SelectViewsConfig:
     """Defaults of `sgpose select-views` (paper: 10 views, uniform selection)."""
 
     n: int = 10
+    """How many views to select."""
     strategy: str = "uniform"
+    """uniform, random, max-rotation or max-iou."""
     min_visib: float = 0.9
+    """Candidates need at least this stored visib_fract."""
     seed: int = 0
+    """Seed of the random strategy."""
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, message) for values the selection cannot use."""
+        out = []
+        if self.n < 1:
+            out.append(("n", f"must be at least 1, got {self.n}"))
+        if self.strategy not in STRATEGIES:
+            out.append(("strategy", f"must be one of {', '.join(STRATEGIES)}, got "
+                                    f"{self.strategy!r}"))
+        if not 0.0 <= self.min_visib <= 1.0:
+            out.append(("min_visib", f"must be a fraction in [0, 1], got {self.min_visib}"))
+        return out
