@@ -247,7 +247,8 @@ def test_native_resolution_crops_of_different_sizes(run_cli, mug_views, monkeypa
     assert res.code == 0, res.err
     from sgpose_cli.bop.io import read_image
     sheet = read_image(ws / "splats/obj_000001/views.png")
-    assert sheet.shape[1] == 4 * 128 and sheet.shape[0] == 5 * 128
+    # 5 rows of 4 titled panels (about 220 px each) and a colour bar
+    assert sheet.shape[1] > 4 * 200 and 5 * 180 < sheet.shape[0] < sheet.shape[1] * 1.5
     cfg = (ws / "splats/obj_000001/config.toml").read_text()
     assert "min_resolution = 0" in cfg
 
@@ -377,7 +378,7 @@ def test_depth_error_report_against_a_shifted_reference(mug_views, tmp_path):
     assert abs(s["median_signed_mm"] + 2.0) < 1e-3 and abs(s["median_abs_mm"] - 2.0) < 1e-3
     assert s["within_1mm"] == 0.0 and s["within_3mm"] == 1.0
     img = io.read_image(tmp_path / "e.png")
-    assert img.shape == (3 * 128, 2 * 128, 3)
+    assert img.shape[0] > 3 * 180 and img.shape[1] > 2 * 200    # 3 rows of 2 titled panels
 
 
 def test_config_that_would_switch_warping_off_is_refused(run_cli, mug_views, monkeypatch):
@@ -545,3 +546,21 @@ def test_ssim_equals_a_per_pixel_11x11_window():
                                 / ((mx ** 2 + my ** 2 + c1) * (sxx + syy + c2)))
     assert np.allclose(ssim_map(a, b).numpy(), ref, atol=1e-12)
     assert torch.allclose(ssim_map(a, a), torch.ones(13, 17, dtype=torch.float64))
+
+
+def test_ssim_equals_scikit_image():
+    """An independent implementation: scikit-image's structural_similarity (Gaussian window,
+    sigma 1.5, 11 taps, population covariances, data range 1) gives the same per-pixel map
+    wherever its reflect padding and our zero padding see the same window (5 px in)."""
+    from skimage.metrics import structural_similarity
+
+    from sgpose_cli.recon.losses import ssim_map
+    g = np.random.default_rng(4)
+    a = g.random((40, 48, 3))
+    b = np.clip(a + 0.3 * g.normal(size=a.shape), 0, 1)
+    _, full = structural_similarity(a, b, gaussian_weights=True, sigma=1.5,
+                                    use_sample_covariance=False, data_range=1.0,
+                                    channel_axis=-1, full=True)
+    ours = ssim_map(torch.as_tensor(a), torch.as_tensor(b)).numpy()
+    assert np.allclose(ours[5:-5, 5:-5], full.mean(-1)[5:-5, 5:-5], atol=1e-6)
+    assert 0.05 < ours.mean() < 0.9          # a real difference, not two identical images

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -374,10 +375,20 @@ def load_ply(path: str | Path) -> Model:
     vc = getattr(mesh.visual, "vertex_colors", None)
     if getattr(mesh.visual, "kind", None) == "vertex" and vc is not None and len(vc) == len(pts):
         colors = np.asarray(vc)[:, :3].astype(np.uint8)
-    normals = None
-    if "vertex_normals" in mesh._cache.cache or "ply_raw" in mesh.metadata:
-        normals = np.asarray(mesh.vertex_normals, dtype=np.float64)
+    # the file's own normals only (trimesh would otherwise compute them from the faces)
+    normals = np.asarray(mesh.vertex_normals, dtype=np.float64) if _ply_has_normals(path) \
+        else None
     return Model(pts=pts, faces=faces, colors=colors, normals=normals)
+
+
+def _ply_has_normals(path: Path) -> bool:
+    """Whether a PLY's vertex element declares nx, ny, nz (read from its header)."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+    text = head[:head.find(b"end_header")].decode("ascii", "replace")
+    vertex = re.split(r"^element ", text, flags=re.M)
+    block = next((b for b in vertex if b.startswith("vertex")), "")
+    return all(re.search(rf"^property\s+\w+\s+{k}\s*$", block, re.M) for k in ("nx", "ny", "nz"))
 
 
 def save_ply(path: str | Path, model: Model, binary: bool = True) -> None:

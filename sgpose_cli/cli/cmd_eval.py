@@ -12,9 +12,12 @@ import click
 from sgpose_cli.cli.common import AppContext, split_objs, step_context, step_options
 
 
-@click.command("eval")
-@click.option("--dataset", type=click.Path(path_type=Path, file_okay=False), required=True)
-@click.option("--split", default="test", show_default=True)
+@click.command("eval", short_help="Score a BOP results CSV as bop_toolkit does.",
+               epilog="Example: sgpose -w ws eval --dataset ws/example --results "
+                      "ws/results/mine_example-test.csv --json")
+@click.option("--dataset", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="BOP dataset root (GT poses, models_eval/ or models/).")
+@click.option("--split", default="test", show_default=True, help="Split the results are for.")
 @click.option("--results", "results_path", type=click.Path(path_type=Path, dir_okay=False),
               required=True, help="BOP19 results CSV (scene_id,im_id,obj_id,score,R,t,time).")
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path, dir_okay=False),
@@ -48,10 +51,13 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path,
 
 
 def _print_table(doc: dict, label: dict[int, str]) -> None:
-    """Per-object recalls and the means, as a terminal table on stdout."""
+    """Per-object recalls and the means, as a terminal table on stdout; VSD and the BOP19 AR
+    where the dataset's depth let them be computed."""
     from sgpose_cli.bop.names import obj_label
 
     keys = ["add_s_0.1d", "proj_5px", "re_te_5deg_5cm", "mssd", "mspd"]
+    if "vsd" in doc["summary"]:
+        keys.append("vsd")
     head = f"{'object':<14}" + "".join(f"{k:>16}" for k in keys)
     click.echo(head)
     click.echo("-" * len(head))
@@ -61,5 +67,7 @@ def _print_table(doc: dict, label: dict[int, str]) -> None:
     mo = doc["summary"]["mean_over_objects"]
     click.echo(f"{'mean (objects)':<14}" + "".join(f"{mo[k]:>16.4f}" for k in keys))
     click.echo(f"{'all targets':<14}" + "".join(f"{doc['summary'][k]:>16.4f}" for k in keys))
-    click.echo(f"targets {doc['n_targets']}, estimates {doc['n_estimates']}; VSD: {doc['vsd']}; "
-               f"BOP19 AR: {doc['bop19_ar_note']}")
+    ar = doc.get("bop19_ar")
+    click.echo(f"BOP19 AR: {ar:.4f} ({doc['bop19_ar_note']})" if ar is not None else
+               f"BOP19 AR: not computed ({doc['bop19_ar_note']})")
+    click.echo(f"targets {doc['n_targets']}, estimates {doc['n_estimates']}; VSD: {doc['vsd']}")

@@ -11,7 +11,8 @@ from sgpose_cli.cli.common import (AppContext, explicit_values, report, step_con
                                    step_options)
 
 
-@click.command("make-example", epilog="Example: sgpose -w ws make-example --n 20")
+@click.command("make-example", short_help="Write the procedural example BOP dataset.",
+               epilog="Example: sgpose -w ws make-example --n 20")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Dataset folder to write [default: WORKSPACE/example].")
 @click.option("--n", "--n-images", "n_images", type=click.IntRange(1, 10000), default=60,

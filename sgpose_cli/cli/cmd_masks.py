@@ -11,7 +11,8 @@ from sgpose_cli.cli.common import (AppContext, ProgressBars, explicit_values, re
                                    step_context, step_options)
 
 
-@click.command("masks", epilog="Example: sgpose -w ws masks --dataset ../shared/data/lmo "
+@click.command("masks", short_help="Masks and gt_info from the GT meshes.",
+               epilog="Example: sgpose -w ws masks --dataset ../shared/data/lmo "
                                "--out ws/lmo")
 @click.option("--dataset", type=click.Path(path_type=Path, file_okay=False), required=True,
               help="BOP dataset root (holds models/ and the split).")

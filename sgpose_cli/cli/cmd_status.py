@@ -8,11 +8,13 @@ from pathlib import Path
 
 import click
 
-from sgpose_cli.cli.common import AppContext
+from sgpose_cli.cli.common import AppContext, workspace_option
 
 
-@click.command("status")
+@click.command("status", short_help="Steps and units done, stale temporaries.",
+               epilog="Example: sgpose -w ws status --json")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout.")
+@workspace_option
 @click.pass_obj
 def status_cmd(app: AppContext, as_json: bool) -> None:
     """Show each step and unit of the workspace with its done-marker, and any temporaries an
@@ -39,11 +41,14 @@ def status_cmd(app: AppContext, as_json: bool) -> None:
                    "runs again)")
 
 
-@click.command("validate")
-@click.option("--dataset", type=click.Path(path_type=Path, file_okay=False), required=True)
-@click.option("--split", default="test", show_default=True)
+@click.command("validate", short_help="Check every BOP file of a split.",
+               epilog="Example: sgpose validate --dataset ws/example --split test")
+@click.option("--dataset", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="BOP dataset root.")
+@click.option("--split", default="test", show_default=True, help="Split folder to check.")
 @click.option("--no-images", is_flag=True, help="Skip decoding every image.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout.")
+@workspace_option
 @click.pass_obj
 def validate_cmd(app: AppContext, dataset: Path, split: str, no_images: bool,
                  as_json: bool) -> None:

@@ -11,19 +11,25 @@ from sgpose_cli.cli.common import (AppContext, explicit_values, report, split_ob
                                    step_context, step_options)
 
 
-@click.command("select-views")
-@click.option("--dataset", type=click.Path(path_type=Path, file_okay=False), required=True)
-@click.option("--split", default="test", show_default=True)
+@click.command("select-views", short_help="Choose the sparse reconstruction views.",
+               epilog="Example: sgpose -w ws select-views --dataset ws/example --obj mug --n 10 "
+                      "--min-visib 0.9")
+@click.option("--dataset", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="BOP dataset root (with masks and scene_gt_info.json).")
+@click.option("--split", default="test", show_default=True, help="Split folder to read.")
 @click.option("--scene", type=int, default=None,
               help="Scene id [default: the split's only scene].")
 @click.option("--obj", "objs", multiple=True, required=True,
-              help="Object: name (ape), id (1) or obj_000001; repeatable.")
+              help="Object: a name the dataset defines, an id (1) or obj_000001; repeatable or "
+                   "comma-separated.")
 @click.option("--n", "-n", "n", type=click.IntRange(1), default=10, show_default=True,
               help="How many views to select.")
 @click.option("--strategy", type=click.Choice(["uniform", "random", "max-rotation", "max-iou"]),
-              default="uniform", show_default=True)
-@click.option("--min-visib", type=click.FloatRange(0, 1), default=0.9, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+              default="uniform", show_default=True, help="How to choose (paper: uniform).")
+@click.option("--min-visib", type=click.FloatRange(0, 1), default=0.9, show_default=True,
+              help="Candidates need at least this stored visib_fract.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the random strategy.")
 @step_options
 @click.pass_context
 def select_views_cmd(ctx: click.Context, dataset: Path, split: str, scene: int | None,

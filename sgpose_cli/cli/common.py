@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -33,8 +34,23 @@ class AppContext:
             self.console.print(msg, highlight=False, markup=False, soft_wrap=True)
 
 
+def _set_workspace(ctx: click.Context, param: click.Parameter, value: Path | None) -> None:
+    if value is not None:
+        ctx.find_object(AppContext).workspace = value
+
+
+def workspace_option(f: Callable) -> Callable:
+    """-w/--workspace after the subcommand too (`sgpose status -w ws`); it overrides the one
+    given before it."""
+    return click.option("--workspace", "-w", type=click.Path(path_type=Path, file_okay=False),
+                        default=None, expose_value=False, is_eager=True,
+                        callback=_set_workspace,
+                        help="Workspace root (as the global option; either place works).")(f)
+
+
 def step_options(f: Callable) -> Callable:
-    """--force, --wait, --dry-run, --json and --checksum, shared by every step."""
+    """--force, --wait, --dry-run, --json, --checksum and -w, shared by every step."""
+    f = workspace_option(f)
     f = click.option("--checksum", is_flag=True,
                      help="Fingerprint inputs by sha256 instead of size+mtime.")(f)
     f = click.option("--json", "as_json", is_flag=True,
@@ -67,17 +83,36 @@ def make_progress(app: AppContext, as_json: bool) -> Progress:
 
 
 class ProgressBars:
-    """A pipeline progress callback (task, completed, total, status) drawing one rich bar per
-    task; use as a context manager around the step."""
+    """A pipeline progress callback (task, completed, total, status): one rich bar per task on a
+    terminal; elsewhere (CI logs, make, nohup) a log line every SGPOSE_PROGRESS_EVERY seconds
+    (default 5) and at the end, with the ETA. Use as a context manager around the step."""
 
     def __init__(self, app: AppContext, as_json: bool):
+        self.app = app
         self.bars = make_progress(app, as_json)
+        self.lines = not app.console.is_terminal and not app.quiet
+        self.every = float(os.environ.get("SGPOSE_PROGRESS_EVERY", "5") or 5)
         self.tasks: dict[str, Any] = {}
+        self.seen: dict[str, tuple[float, int, float]] = {}   # start time, start count, last
 
     def __call__(self, task: str, completed: int, total: int, status: str) -> None:
         if task not in self.tasks:
             self.tasks[task] = self.bars.add_task(task, total=total, status="")
         self.bars.update(self.tasks[task], completed=completed, status=status)
+        if self.lines:
+            self._line(task, completed, total, status)
+
+    def _line(self, task: str, completed: int, total: int, status: str) -> None:
+        now = time.time()
+        t0, c0, last = self.seen.setdefault(task, (now, completed, 0.0))
+        if now - last < self.every and completed < total:
+            return
+        self.seen[task] = (t0, c0, now)
+        rate = (completed - c0) / max(now - t0, 1e-9)
+        eta = (total - completed) / rate if rate > 0 else float("nan")
+        eta_s = f"ETA {eta // 60:.0f}m{eta % 60:02.0f}s" if eta == eta else "ETA ?"
+        self.app.log(f"{task}: {completed}/{total} ({100 * completed / max(total, 1):.0f}%) "
+                     f"{status} {eta_s}".replace("  ", " "))
 
     def __enter__(self) -> "ProgressBars":
         self.bars.__enter__()

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sgpose_cli.bop.io import load_ply, write_image
+from sgpose_cli.bop.io import load_ply
 from sgpose_cli.meshrender.render import render_meshes
 from sgpose_cli.metrics.recon_metrics import point_clouds_scores
 from sgpose_cli.recon.data import View
 from sgpose_cli.recon.model import Surfels
 from sgpose_cli.recon.render import render
-from sgpose_cli.recon.report import sheet_row, surface_points
+from sgpose_cli.recon.report import surface_points
 
 
 def score_reconstruction(model: Surfels, degree: int, views: list[View], gt_path: Path,
@@ -37,26 +37,17 @@ def score_reconstruction(model: Surfels, degree: int, views: list[View], gt_path
     return out
 
 
-def _diverging(e: np.ndarray, valid: np.ndarray, span: float) -> np.ndarray:
-    """Blue (negative) - white - red (positive) colours of e / span, black where not valid."""
-    t = np.clip(e / span, -1.0, 1.0)[..., None]
-    white = np.ones(3)
-    rgb = np.where(t > 0, white + t * (np.array([0.8, 0.0, 0.0]) - white),
-                   white - t * (np.array([0.0, 0.2, 0.9]) - white))
-    rgb[~valid] = 0.0
-    return (rgb * 255).astype(np.uint8)
-
-
 @torch.no_grad()
 def depth_error_report(model: Surfels, degree: int, views: list[View],
-                       gt_depths: list[np.ndarray],
-                       path: Path | None = None, n: int = 5, tile: int = 128,
+                       gt_depths: list[np.ndarray], path: Path | None = None, n: int = 5,
                        span_mm: float = 10.0) -> dict[str, float]:
     """Rendered median depth minus a reference depth (mm) over the given views' pixels with
     alpha > 0.5 inside the mask where the reference exists: signed median, median |error|,
     shares within 1 / 3 / 5 mm; the sheet (given view | error, blue = rendered surface in
-    front, red = behind, saturating at span_mm) goes to `path`. The reference depth (mm) comes
-    from the caller (the GT mesh when scoring)."""
+    front, red = behind, saturating at span_mm, with its colour bar) goes to `path`. The
+    reference depth (mm) comes from the caller (the GT mesh when scoring)."""
+    from sgpose_cli.figures import Panel, save_grid
+
     errs, rows = [], []
     for i, (v, g) in enumerate(zip(views, gt_depths)):
         out = render(model, v, degree)
@@ -65,10 +56,12 @@ def depth_error_report(model: Surfels, degree: int, views: list[View],
         e = np.where(ok, d - g, 0.0)
         errs.append(e[ok])
         if path is not None and i < n:
-            rows.append(sheet_row([(v.image * 255).astype(np.uint8),
-                                   _diverging(e, ok, span_mm)], tile))
+            rows.append([Panel((v.image * 255).astype(np.uint8)),
+                         Panel(e, cmap="RdBu_r", vmin=-span_mm, vmax=span_mm, mask=ok)])
     if path is not None and rows:
-        write_image(path, np.concatenate(rows, 0))
+        save_grid(path, rows, ["given view", "rendered - GT depth"],
+                  colorbars={1: "rendered - GT depth (mm)"},
+                  row_labels=[f"image {v.im_id}" for v in views[:n]])
     e = np.concatenate(errs) if errs else np.zeros(0)
     if not len(e):
         return {}

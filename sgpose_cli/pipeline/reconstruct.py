@@ -80,7 +80,7 @@ def object_ids(workspace: Path, objs: list[str]) -> list[int]:
 
 def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any],
                     preset: str = "cpu", views_file: Path | None = None,
-                    eval_model: Path | None = None) -> StepRun:
+                    eval_model: Path | None = None, compact_ply: bool = False) -> StepRun:
     """Reconstruct each object from its views file (config: CLI > env > sgpose.toml > preset)."""
     ws = ctx.workspace
     cfg: ReconConfig = resolve_checked("reconstruct", make_preset(preset), cli_values, ws,
@@ -103,7 +103,7 @@ def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any
             res = reconstruct(load_views(vf), out, cfg, lambda rec: ctx.progress(
                 f"reconstruct {name}", rec["it"], cfg.iterations,
                 f"loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.1f} "
-                f"surfels {rec['surfels']}"))
+                f"surfels {rec['surfels']}"), ply_sh_degree=None if compact_ply else 3)
             return summary(score(res, eval_model) if eval_model is not None else res.metrics)
 
         def note() -> str:
@@ -112,7 +112,8 @@ def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any
                     f"{ckpt_path(out)}") if it else ""
 
         return Unit(name=name, params={**dataclasses.asdict(cfg), "views": str(vf.resolve()),
-                                       "eval_model": str(eval_model)},
+                                       "eval_model": str(eval_model),
+                                       "compact_ply": compact_ply},
                     inputs=[vf], outputs=[out / "point_cloud.ply", out / "metrics.json"],
                     run=run, seed=cfg.seed, note=note,
                     verify=lambda: splat_problems(out / "point_cloud.ply"))

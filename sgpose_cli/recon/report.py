@@ -1,4 +1,5 @@
-"""Outputs of a reconstruction: splat PLYs (mm), held-out scores, curve and view sheets (PNG)."""
+"""Outputs of a reconstruction: held-out scores, the rendered surface, the training curve and the
+view sheet (PNG)."""
 
 from __future__ import annotations
 
@@ -55,70 +56,87 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+EVENT_COLOURS = {"warp": ("r", "synthetic views warped"),
+                 "floater_prune": ("g", "floater pruning"),
+                 "interior_prune": ("m", "interior pruning")}   # the other events unmarked
+
+
 def train_curve(log: list[dict], events: list[dict], path: Path) -> None:
-    """Losses, PSNR of the given views and the surfel count against iterations."""
+    """Write train_curve_figure as a PNG."""
+    import matplotlib.pyplot as plt
+
+    fig = train_curve_figure(log, events)
+    atomic_write_bytes(path, _png(fig))
+    plt.close(fig)
+
+
+def train_curve_figure(log: list[dict], events: list[dict]):
+    """Losses, PSNR of the given views and the surfel count against iterations, with the warp
+    and pruning milestones marked in every panel and named in a legend."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     it = [r["it"] for r in log]
-    fig, ax = plt.subplots(1, 3, figsize=(15, 3.6))
+    fig, ax = plt.subplots(1, 3, figsize=(15, 3.8))
     for k in ("loss", "image", "geo", "normal"):
         ys = [(r["it"], r[k]) for r in log if k in r]
         if ys:
             ax[0].plot(*zip(*ys), label=k, lw=1)
     ax[0].set_yscale("log")
-    ax[0].legend()
-    ax[0].set_xlabel("iteration")
+    ax[0].set_ylabel("loss terms (log scale)")
+    ax[0].legend(fontsize=8)
     ps = [(r["it"], r["psnr"]) for r in log if "psnr" in r]
     if ps:
         ax[1].plot(*zip(*ps), lw=1)
     ax[1].set_ylabel("PSNR in mask, given views (dB)")
     ax[2].plot(it, [r["surfels"] for r in log])
     ax[2].set_ylabel("surfels")
-    colours = {"warp": "r", "floater_prune": "g", "interior_prune": "m"}   # the rest unmarked
+    used = set()
     for e in events:
-        if e["event"] in colours:
-            ax[2].axvline(e["it"], color=colours[e["event"]], lw=0.7)
+        if e["event"] in EVENT_COLOURS:
+            used.add(e["event"])
+            for a in ax:
+                a.axvline(e["it"], color=EVENT_COLOURS[e["event"]][0], lw=0.7, alpha=0.7)
+    for a in ax:
+        a.set_xlabel("iteration")
+    if used:
+        ax[2].legend([Line2D([0], [0], color=EVENT_COLOURS[k][0], lw=1) for k in sorted(used)],
+                     [EVENT_COLOURS[k][1] for k in sorted(used)], fontsize=8)
     fig.tight_layout()
-    atomic_write_bytes(path, _png(fig))
-    plt.close(fig)
+    return fig
 
 
-def sheet_row(panels: list[np.ndarray], tile: int) -> np.ndarray:
-    """Square crop panels side by side, resized to `tile` px high (native-resolution crops
-    differ in size, a sheet needs one row height)."""
-    import cv2
-
-    row = np.concatenate(panels, 1)
-    if row.shape[0] != tile:
-        row = cv2.resize(row, (len(panels) * tile, tile), interpolation=cv2.INTER_AREA)
-    return row
+def normal_rgb(normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Camera-frame normals as colours (0.5 - 0.5 n), black outside the mask."""
+    nr = normal / np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-9)
+    nc = ((0.5 - 0.5 * nr) * 255).astype(np.uint8)
+    nc[~mask] = 0
+    return nc
 
 
 @torch.no_grad()
-def views_sheet(model: Surfels, degree: int, views: list[View], path: Path, n: int = 5,
-                tile: int = 128) -> None:
-    """Rows: given view | render | depth | rendered normal, for up to n views (tile px high)."""
-    import cv2
+def views_sheet(model: Surfels, degree: int, views: list[View], path: Path, n: int = 5
+                ) -> None:
+    """Rows: given view | render | depth about its median (mm) | rendered normal, for up to n
+    given views, with column titles and the depth colour bar."""
+    from sgpose_cli.figures import Panel, save_grid
 
-    from sgpose_cli.bop.io import write_image
-
-    rows = []
+    rows, spans = [], []
     for v in views[:n]:
         out = render(model, v, degree)
-        rgb = (np.clip(out["rgb"].numpy(), 0, 1) * 255).astype(np.uint8)
-        gt = (v.image * 255).astype(np.uint8)
-        a = out["alpha"].numpy()
-        d = out["depth_expected"].numpy()
-        m = a > 0.5
-        lo, hi = np.percentile(d[m], [2, 98]) if m.any() else (0, 1)
-        dn = np.clip((d - lo) / max(hi - lo, 1e-9), 0, 1)
-        dc = cv2.applyColorMap((255 * (1 - dn)).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
-        dc[~m] = 0
-        nr = out["normal"].numpy()
-        nr = nr / np.maximum(np.linalg.norm(nr, axis=-1, keepdims=True), 1e-9)
-        nc = ((0.5 - 0.5 * nr) * 255).astype(np.uint8)
-        nc[~m] = 0
-        rows.append(sheet_row([gt, rgb, dc, nc], tile))
-    write_image(path, np.concatenate(rows, 0))
+        m = out["alpha"].numpy() > 0.5
+        d = out["depth_expected"].numpy() * 1000.0
+        rel = d - (np.median(d[m]) if m.any() else 0.0)
+        spans.append(np.percentile(np.abs(rel[m]), 98) if m.any() else 1.0)
+        rows.append([Panel((v.image * 255).astype(np.uint8)),
+                     Panel((np.clip(out["rgb"].numpy(), 0, 1) * 255).astype(np.uint8)),
+                     Panel(rel, cmap="turbo_r", mask=m),
+                     Panel(normal_rgb(out["normal"].numpy(), m))])
+    span = float(max(spans)) if spans else 1.0
+    for r in rows:
+        r[2].vmin, r[2].vmax = -span, span
+    save_grid(path, rows, ["given view", "render", "depth - median (mm)", "rendered normal"],
+              colorbars={2: "depth - median depth (mm)"},
+              row_labels=[f"image {v.im_id}" for v in views[:n]])

@@ -56,9 +56,11 @@ def write_metrics(out_dir: Path, metrics: dict) -> None:
 
 
 def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig,
-                progress: Callable[[dict], None] | None = None) -> ReconResult:
-    """Train one object from a views document; write the splat PLYs (mm), metrics.json,
-    config.toml, train_curve.png and views.png into out_dir."""
+                progress: Callable[[dict], None] | None = None,
+                ply_sh_degree: int | None = 3) -> ReconResult:
+    """Train one object from a views document; write the splat PLYs (mm; SH zero-padded to
+    ply_sh_degree, None = the trained bands only), metrics.json, config.toml,
+    train_curve.png and views.png into out_dir."""
     root = Path(doc["dataset"])
     views = _load_views(root, doc["selected"], cfg)
     t0 = time.time()
@@ -70,8 +72,8 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig,
     resumed_at = tr.it
     tr.train(progress)
     splat = tr.model.to_splat("mm")
-    write_splat_ply(out_dir / "point_cloud.ply", splat, layout="3dgs")
-    write_splat_ply(out_dir / "point_cloud_2dgs.ply", splat, layout="2dgs")
+    write_splat_ply(out_dir / "point_cloud.ply", splat, "3dgs", ply_sh_degree)
+    write_splat_ply(out_dir / "point_cloud_2dgs.ply", splat, "2dgs", ply_sh_degree)
     held = _load_views(root, heldout_records(doc), cfg)
     metrics = {"obj_id": doc["obj_id"], "iterations": tr.it, "resumed_at": resumed_at,
                "train_minutes": tr.elapsed / 60.0, "wall_minutes": (time.time() - t0) / 60.0,

@@ -79,19 +79,23 @@ def render_view(m: SplatModel, K: np.ndarray, width: int, height: int, R: np.nda
     return {k: out[v].numpy() for k, v in names.items()}
 
 
-def view_sheet(maps: dict[str, Any]) -> np.ndarray:
-    """A PNG-ready strip: colour | alpha | depth (turbo, object range) | normal."""
-    import cv2
+def save_view_sheet(maps: dict[str, Any], path: Path, units: str) -> None:
+    """A PNG of colour | alpha | depth (in the model's units, with its colour bar) | normal,
+    cropped to the object's box (alpha > 0.5) plus a margin."""
+    from sgpose_cli.figures import Panel, crop_box, save_grid
 
-    rgb = (np.clip(maps["rgb"], 0, 1) * 255).astype(np.uint8)
-    a = (np.clip(maps["alpha"], 0, 1) * 255).astype(np.uint8)
-    d = maps["depth"]
     m = maps["alpha"] > 0.5
-    lo, hi = (np.percentile(d[m], [1, 99]) if m.any() else (0.0, 1.0))
-    dn = np.clip((d - lo) / max(hi - lo, 1e-9), 0, 1)
-    dc = cv2.applyColorMap((255 * (1 - dn)).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
-    dc[~m] = 0
-    nrm = maps["normal"] / np.maximum(np.linalg.norm(maps["normal"], axis=-1, keepdims=True), 1e-9)
+    ys, xs = crop_box(m)
+    d = maps["depth_median"][ys, xs]
+    mm = m[ys, xs]
+    lo, hi = (np.percentile(d[mm], [1, 99]) if mm.any() else (0.0, 1.0))
+    nrm = maps["normal"][ys, xs]
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
     nc = ((0.5 - 0.5 * nrm) * 255).astype(np.uint8)
-    nc[~m] = 0
-    return np.concatenate([rgb, np.repeat(a[..., None], 3, -1), dc, nc], 1)
+    nc[~mm] = 0
+    panels = [Panel((np.clip(maps["rgb"][ys, xs], 0, 1) * 255).astype(np.uint8)),
+              Panel(maps["alpha"][ys, xs], cmap="gray", vmin=0.0, vmax=1.0),
+              Panel(d, cmap="turbo_r", vmin=float(lo), vmax=float(hi), mask=mm),
+              Panel(nc)]
+    save_grid(path, [panels], ["colour", "alpha", f"median depth ({units})", "normal (camera)"],
+              colorbars={1: "alpha", 2: f"depth ({units})"}, tile_in=2.6)
