@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from sgpose_cli.bop.io import Model
+from sgpose_cli.bop.gt_info import gt_info_entry
 from sgpose_cli.geometry.camera import bbox_from_mask
 from sgpose_cli.meshrender.render import render_meshes, silhouette_window
 
@@ -46,15 +47,7 @@ def instance_gt(models: Sequence[Model], poses: Sequence[tuple[np.ndarray, np.nd
             if ix1 > ix0 and iy1 > iy0:
                 full_img[iy0:iy1, ix0:ix1] = big[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
         visib = inst == i
-        px_visib = int(visib.sum())
-        info = {
-            "bbox_obj": bbox_obj_full if px_visib > 0 else [-1, -1, -1, -1],
-            "bbox_visib": bbox_from_mask(visib) if px_visib > 0 else [-1, -1, -1, -1],
-            "px_count_all": px_all,
-            # No real depth: the rendered scene depth is valid wherever the silhouette is.
-            "px_count_valid": int(full_img.sum()),
-            "px_count_visib": px_visib,
-            "visib_fract": float(px_visib / px_all) if px_all > 0 else 0.0,
-        }
+        # No real depth: the rendered scene depth is valid wherever the silhouette is.
+        info = gt_info_entry(px_all, bbox_obj_full, full_img, visib)
         out.append({"mask": full_img, "mask_visib": visib, "info": info})
     return out

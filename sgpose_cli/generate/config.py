@@ -1,0 +1,50 @@
+"""Parameters of `sgpose render-occluded` (defaults: a small tabletop set, minutes on 2 cores)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+LAYOUTS = ("tabletop", "sphere", "split")
+
+
+@dataclass
+class GenerateConfig:
+    """Defaults of `sgpose render-occluded`."""
+
+    n: int = 200
+    """Images to render (with --layout split: at most this many of the split's images)."""
+    layout: str = "tabletop"
+    """tabletop (objects on a plane, occluding each other), sphere (one object per image) or
+    split (poses and cameras of an existing BOP split)."""
+    split: str = "train_pbr"
+    """Name of the split written in the workspace."""
+    chunk_size: int = 1000
+    """Images per chunk folder (BlenderProc writes 1000)."""
+    image_format: str = "jpg"
+    """rgb/ files: jpg (as BlenderProc's train_pbr) or png."""
+    jpg_quality: int = 95
+    """JPEG quality."""
+    distractors: int = 1
+    """Procedural occluder shapes per tabletop image (not annotated)."""
+    light_jitter: float = 0.2
+    """Brightness and colour gain per instance: 1 +- this, tinted."""
+    noise_sigma: float = 0.0
+    """Image noise (8-bit levels); augmentation belongs to training, so off."""
+    depth_scale: float = 0.1
+    """depth/ PNGs hold depth in mm / depth_scale (0.1: 0.1 mm steps up to 6.5 m)."""
+    seed: int = 0
+    """Seed of layouts, backgrounds and jitter (each chunk and image has its own stream)."""
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, message) for values the generator cannot use."""
+        rules = [("n", self.n >= 1, "at least 1"),
+                 ("layout", self.layout in LAYOUTS, " or ".join(LAYOUTS)),
+                 ("chunk_size", self.chunk_size >= 1, "at least 1"),
+                 ("image_format", self.image_format in ("jpg", "png"), "jpg or png"),
+                 ("jpg_quality", 1 <= self.jpg_quality <= 100, "1 to 100"),
+                 ("distractors", self.distractors >= 0, ">= 0"),
+                 ("light_jitter", 0 <= self.light_jitter < 1, "in [0, 1)"),
+                 ("noise_sigma", self.noise_sigma >= 0, ">= 0"),
+                 ("depth_scale", self.depth_scale > 0, "> 0")]
+        return [(k, f"must be {want}, got {getattr(self, k)!r}") for k, ok, want in rules
+                if not ok]

@@ -1,0 +1,183 @@
+"""`sgpose export-bop`: a self-contained BOP dataset from the workspace's rendered split(s)
+and reconstructions, and its consistency checks.
+
+Layout of WORKSPACE/bop/NAME/: camera.json, dataset_info.json, <split>/ (hard links of the
+rendered chunks, copies where links are impossible; never moved), scene_gt_coco.json per scene,
+xyz_crop/<split>/{scene:06d}/{im:06d}_{gt:06d}-xyz.pkl (GDRNPP `xyz_root`: model-frame metres,
+float16), models/ and models_eval/ (a point-cloud PLY per object in mm: the opaque surfel
+centres with colours and normals, and models_info.json from them; symmetries only from the
+user's file).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from sgpose_cli.bop import io
+from sgpose_cli.bop.names import obj_unit
+from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.generate.coco import scene_coco
+from sgpose_cli.generate.objects import ObjectGaussian
+from sgpose_cli.geometry.camera import bbox_from_mask
+from sgpose_cli.steps.atomic import atomic_write_bytes, atomic_write_text
+
+
+def link_tree(src: Path, dst: Path) -> int:
+    """Hard-link every file of src under dst (copy across file systems); returns the count."""
+    n = 0
+    for dirpath, _, files in os.walk(src):
+        rel = Path(dirpath).relative_to(src)
+        (dst / rel).mkdir(parents=True, exist_ok=True)
+        for f in files:
+            try:
+                os.link(Path(dirpath) / f, dst / rel / f)
+            except OSError:
+                shutil.copy2(Path(dirpath) / f, dst / rel / f)
+            n += 1
+    return n
+
+
+def write_point_cloud(path: Path, obj: ObjectGaussian) -> np.ndarray:
+    """A binary PLY of the object's opaque centres (mm) with normals and colours; returns the
+    points (mm)."""
+    keep = obj.opacities >= 0.5
+    if keep.sum() < 16:
+        keep = np.ones_like(keep)
+    pts = obj.means[keep] * 1000.0
+    from sgpose_cli.splat.ply import SplatModel
+    nrm = SplatModel(obj.means[keep], obj.quats[keep], obj.scales[keep], obj.opacities[keep],
+                     obj.sh[keep]).normals()
+    rgb = np.clip((0.28209479177387814 * obj.sh[keep, 0] + 0.5) * 255, 0, 255).astype(np.uint8)
+    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"),
+                   ("nz", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    arr = np.zeros(len(pts), dt)
+    for i, k in enumerate(("x", "y", "z")):
+        arr[k] = pts[:, i]
+        arr["n" + k] = nrm[:, i]
+    arr["red"], arr["green"], arr["blue"] = rgb.T
+    head = ["ply", "format binary_little_endian 1.0",
+            "comment sgpose point cloud of a reconstruction (opaque surfel centres), mm",
+            f"element vertex {len(pts)}"] + \
+        [f"property {'float' if dt[k] == np.float32 else 'uchar'} {k}" for k in dt.names] + \
+        ["end_header"]
+    atomic_write_bytes(path, ("\n".join(head) + "\n").encode() + arr.tobytes())
+    return pts
+
+
+def load_symmetries(path: Path) -> dict[int, dict]:
+    """A models_info.json-shaped file's symmetries per obj_id (exit 3 naming file and key for
+    a wrong shape or a rotation that is not orthonormal)."""
+    data = io.load_json(path)
+    if not isinstance(data, dict):
+        raise InvalidInputError(path, "must be a JSON object keyed by obj_id, as models_info.json")
+    out = {}
+    for k, v in data.items():
+        if not str(k).isdigit() or not isinstance(v, dict):
+            raise InvalidInputError(path, "expected {obj_id: {symmetries_...}}", key=str(k))
+        e = {}
+        for j, s in enumerate(v.get("symmetries_discrete", [])):
+            m = io.parse_floats(path, f"{k}.symmetries_discrete[{j}]", s, 16).reshape(4, 4)
+            io.check_rotation(path, f"{k}.symmetries_discrete[{j}]", m[:3, :3])
+            e.setdefault("symmetries_discrete", []).append(m.reshape(-1).tolist())
+        for j, s in enumerate(v.get("symmetries_continuous", [])):
+            if not isinstance(s, dict) or "axis" not in s:
+                raise InvalidInputError(path, "expected {axis, offset}",
+                                        key=f"{k}.symmetries_continuous[{j}]")
+            ax = io.parse_floats(path, f"{k}.symmetries_continuous[{j}].axis", s["axis"], 3)
+            off = io.parse_floats(path, f"{k}.symmetries_continuous[{j}].offset",
+                                  s.get("offset", [0, 0, 0]), 3)
+            if np.linalg.norm(ax) < 1e-9:
+                raise InvalidInputError(path, "axis is zero", key=f"{k}.symmetries_continuous"
+                                                                  f"[{j}].axis")
+            e.setdefault("symmetries_continuous", []).append(
+                {"axis": (ax / np.linalg.norm(ax)).tolist(), "offset": off.tolist()})
+        out[int(k)] = e
+    return out
+
+
+def write_models(root: Path, objects: dict[int, ObjectGaussian], symmetries: dict[int, dict]
+                 ) -> dict[int, dict]:
+    """models/ and models_eval/ of point clouds with models_info.json; returns the info."""
+    info = {}
+    for o, obj in objects.items():
+        pts = write_point_cloud(root / "models" / f"{obj_unit(o)}.ply", obj)
+        info[o] = {**io.models_info_from_points(pts), **symmetries.get(o, {})}
+    io.save_json(root / "models" / "models_info.json", info)
+    link_tree(root / "models", root / "models_eval")
+    return info
+
+
+def write_coco(split_dir: Path, dataset: str, obj_ids: list[int]) -> int:
+    """scene_gt_coco.json in every scene of a split; returns the annotation count."""
+    n = 0
+    for sd in sorted(p for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit()):
+        ext = next((f.suffix[1:] for f in sorted((sd / "rgb").iterdir())), "jpg")
+        doc = scene_coco(sd, dataset, ext, obj_ids)
+        atomic_write_text(sd / "scene_gt_coco.json", json.dumps(doc))
+        n += len(doc["annotations"])
+    return n
+
+
+def check_split(root: Path, split: str, xyz_root: Path, max_reproj_px: float = 1.0) -> dict:
+    """The export's own checks of one split; raises SgposeError naming the first failure."""
+    from sgpose_cli.errors import SgposeError
+
+    def fail(path: Path, msg: str) -> None:
+        raise SgposeError(f"export check failed: {path}: {msg}")
+
+    n_img = n_inst = 0
+    for sd in sorted(p for p in (root / split).iterdir() if p.is_dir() and p.name.isdigit()):
+        gt = io.load_scene_gt(sd / "scene_gt.json")
+        cams = io.load_scene_camera(sd / "scene_camera.json")
+        info = io.load_scene_gt_info(sd / "scene_gt_info.json")
+        rgb = {int(f.stem) for f in (sd / "rgb").iterdir()}
+        if not (set(gt) == set(cams) == set(info) == rgb):
+            fail(sd, "scene_gt, scene_camera, scene_gt_info and rgb/ list different images")
+        for im_id, insts in gt.items():
+            n_img += 1
+            K = cams[im_id]["cam_K"]
+            for k, g in enumerate(insts):
+                n_inst += 1
+                name = f"{im_id:06d}_{k:06d}"
+                R, t = g["cam_R_m2c"], g["cam_t_m2c"].reshape(3)
+                if not io.is_rotation(R):
+                    fail(sd / "scene_gt.json", f"{im_id}[{k}] is not a rotation")
+                try:
+                    full = io.read_mask(sd / "mask" / f"{name}.png")
+                    vis = io.read_mask(sd / "mask_visib" / f"{name}.png")
+                    crop = pickle.loads((xyz_root / sd.name / f"{name}-xyz.pkl").read_bytes())
+                except (OSError, InvalidInputError) as e:
+                    fail(sd, f"instance {name}: {e}")
+                e = info[im_id][k]
+                box_ok = not vis.any() or e["bbox_visib"] == bbox_from_mask(vis)
+                if e["px_count_visib"] != int(vis.sum()) or not box_ok:
+                    fail(sd / "scene_gt_info.json", f"{name}: visible box or count differs "
+                                                    "from mask_visib")
+                if (vis & ~full).any():
+                    fail(sd / "mask_visib" / f"{name}.png", "leaves the full mask")
+                err = _reprojection_px(crop, full, K, R, t)
+                if err > max_reproj_px:
+                    fail(xyz_root / sd.name / f"{name}-xyz.pkl",
+                         f"XYZ re-projects {err:.2f} px from its pixels (> {max_reproj_px})")
+    return {"images": n_img, "instances": n_inst}
+
+
+def _reprojection_px(crop: dict, full: np.ndarray, K: np.ndarray, R: np.ndarray,
+                     t_mm: np.ndarray) -> float:
+    """Largest distance (px) between an XYZ crop's points, projected with the pose, and their
+    own pixels (float16 XYZ: about 1e-3 relative)."""
+    x1, y1, x2, y2 = crop["xyxy"]
+    xyz = crop["xyz_crop"].astype(np.float64)
+    m = full[y1:y2 + 1, x1:x2 + 1] & (np.abs(xyz).sum(-1) > 0)
+    if not m.any():
+        return 0.0
+    ys, xs = np.nonzero(m)
+    X = xyz[ys, xs] * 1000.0 @ R.T + t_mm
+    uv = (X @ K.T)[:, :2] / X[:, 2:3]
+    return float(np.abs(uv - np.stack([xs + x1, ys + y1], 1)).max())

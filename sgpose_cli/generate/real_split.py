@@ -1,0 +1,100 @@
+"""`export-bop --include-real`: the given reconstruction views as a small real training split
+(`train_real`), since the paper mixes real and synthetic images. An image is copied only when
+no exported object holds it out: a view chosen for one object can be another object's test
+image, and test images never enter a training split. Masks are the dataset's; the XYZ maps come
+from the object Gaussian rendered alone at the annotated pose (CAD-free), inside the real
+full mask."""
+
+from __future__ import annotations
+
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sgpose_cli.bop import io
+from sgpose_cli.bop.gt_info import gt_info_entry
+from sgpose_cli.generate.compose import MASK_ALPHA, _camera_surfels, backproject
+from sgpose_cli.generate.objects import ObjectGaussian
+from sgpose_cli.generate.writer import xyz_crop
+from sgpose_cli.splat.instances import render_instances
+from sgpose_cli.steps.atomic import atomic_write_bytes
+
+
+def real_images(docs: list[dict]) -> tuple[dict[tuple[int, int], Path], int]:
+    """{(scene, im_id): dataset root} of the given views no exported object holds out, and
+    how many given views were dropped for being another object's held-out image."""
+    held = {(d["scene_id"], r["im_id"]) for d in docs for r in d["heldout"]}
+    keep, dropped = {}, 0
+    for d in docs:
+        for r in d["selected"]:
+            key = (d["scene_id"], r["im_id"])
+            if key in held:
+                dropped += 1
+            else:
+                keep[key] = Path(d["dataset"])
+    return keep, dropped
+
+
+def own_xyz(obj: ObjectGaussian, R: np.ndarray, t: np.ndarray, K: np.ndarray, w: int, h: int,
+            mask: np.ndarray) -> np.ndarray:
+    """(H,W,3) model-frame points (m) of the object Gaussian alone at pose (R, t m), in mask."""
+    part = _camera_surfels(obj, R, t, None)
+    cat = [torch.as_tensor(p, dtype=torch.float32) for p in part]
+    out = render_instances(*cat, np.zeros(len(part[0]), np.int32), 1,
+                           torch.as_tensor(K, dtype=torch.float32), w, h)
+    d = out["inst_depth"][..., 0]
+    return backproject(d, mask & (out["inst_alpha"][..., 0] > MASK_ALPHA) & (d > 0), K, R, t)
+
+
+def write_real_split(root: Path, docs: list[dict], objects: dict[int, ObjectGaussian],
+                     split: str = "train_real") -> dict:
+    """Copy the kept real views with the exported objects' annotations; returns counts."""
+    keep, dropped = real_images(docs)
+    by_scene: dict[int, list[int]] = {}
+    for (sc, im), _ in sorted(keep.items()):
+        by_scene.setdefault(sc, []).append(im)
+    n_img = n_inst = 0
+    for sc, ims in by_scene.items():
+        ds = io.BopDataset(keep[(sc, ims[0])])
+        src_split = docs[0]["split"]
+        sd_src, sd = ds.scene_dir(src_split, sc), root / split / f"{sc:06d}"
+        gt = io.load_scene_gt(sd_src / "scene_gt.json")
+        cams = io.load_scene_camera(sd_src / "scene_camera.json")
+        info = io.load_scene_gt_info(sd_src / "scene_gt_info.json")
+        out_gt, out_cam, out_info = {}, {}, {}
+        for im in ims:
+            rgb = ds.rgb_path(src_split, sc, im)
+            (sd / "rgb").mkdir(parents=True, exist_ok=True)
+            shutil.copy2(rgb, sd / "rgb" / rgb.name)
+            img = io.read_image(rgb)
+            h, w = img.shape[:2]
+            K = cams[im]["cam_K"]
+            out_gt[im], out_info[im] = [], []
+            out_cam[im] = {"cam_K": K, "depth_scale": cams[im]["depth_scale"]}
+            for src_k, g in enumerate(gt[im]):
+                if g["obj_id"] not in objects:
+                    continue
+                k = len(out_gt[im])
+                name, src_name = f"{im:06d}_{k:06d}", f"{im:06d}_{src_k:06d}"
+                vis = io.read_mask(sd_src / "mask_visib" / f"{src_name}.png")
+                fp = sd_src / "mask" / f"{src_name}.png"
+                full = io.read_mask(fp) if fp.is_file() else vis
+                io.write_mask(sd / "mask" / f"{name}.png", full)
+                io.write_mask(sd / "mask_visib" / f"{name}.png", vis)
+                R, t = g["cam_R_m2c"], g["cam_t_m2c"].reshape(3) / 1000.0
+                xyz = own_xyz(objects[g["obj_id"]], R, t, K, w, h, full)
+                atomic_write_bytes(root / "xyz_crop" / split / f"{sc:06d}" / f"{name}-xyz.pkl",
+                                   pickle.dumps(xyz_crop(xyz, full), protocol=4))
+                out_gt[im].append(g)
+                src = info[im][src_k]      # the whole silhouette's figures stay the dataset's
+                out_info[im].append(gt_info_entry(src["px_count_all"], src["bbox_obj"], full,
+                                                  vis))
+                n_inst += 1
+            n_img += 1
+        io.save_scene_gt(sd / "scene_gt.json", out_gt)
+        io.save_scene_camera(sd / "scene_camera.json", out_cam)
+        io.save_scene_gt_info(sd / "scene_gt_info.json", out_info)
+    return {"images": n_img, "instances": n_inst, "dropped_heldout_elsewhere": dropped}

@@ -1,0 +1,54 @@
+"""BOP files of one chunk (`<split>/{chunk:06d}/`): rgb, depth, mask, mask_visib, scene_gt,
+scene_camera (with the world-to-camera pose), scene_gt_info; and the GDRNPP correspondence
+crops `{im:06d}_{gt:06d}-xyz.pkl` = {"xyz_crop": float16 (y1:y2+1, x1:x2+1, 3), model frame,
+metres; "xyxy": [x1, y1, x2, y2] inclusive, the full mask's box} (GDRNPP
+`tools/*/..._gen_xyz.py`; an instance with an empty mask gets a zero crop of the whole image)."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from sgpose_cli.bop import io
+from sgpose_cli.generate.compose import Frame
+from sgpose_cli.steps.atomic import atomic_write_bytes
+
+
+def xyz_crop(xyz: np.ndarray, mask: np.ndarray) -> dict:
+    """The GDRNPP pickle content of one instance."""
+    h, w = mask.shape
+    if not mask.any():
+        return {"xyz_crop": np.zeros((h, w, 3), np.float16), "xyxy": [0, 0, w - 1, h - 1]}
+    ys, xs = np.nonzero(mask)
+    x1, y1, x2, y2 = int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())
+    return {"xyz_crop": xyz[y1:y2 + 1, x1:x2 + 1].astype(np.float16), "xyxy": [x1, y1, x2, y2]}
+
+
+def write_frame(chunk: Path, xyz_dir: Path, im_id: int, frame: Frame, K: np.ndarray,
+                R_w2c: np.ndarray, t_w2c: np.ndarray, image_format: str, jpg_quality: int,
+                depth_scale: float, tables: dict) -> None:
+    """Write one image's files and add its entries to `tables` (gt, camera, info)."""
+    io.write_image(chunk / "rgb" / f"{im_id:06d}.{image_format}", frame.rgb, jpg_quality)
+    d = np.clip(np.round(frame.depth * 1000.0 / depth_scale), 0, 65535).astype(np.uint16)
+    io.write_image(chunk / "depth" / f"{im_id:06d}.png", d)
+    gts, infos = [], []
+    for gt_id, ins in enumerate(frame.instances):
+        io.write_mask(chunk / "mask" / f"{im_id:06d}_{gt_id:06d}.png", ins.mask)
+        io.write_mask(chunk / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png", ins.mask_visib)
+        atomic_write_bytes(xyz_dir / f"{im_id:06d}_{gt_id:06d}-xyz.pkl",
+                           pickle.dumps(xyz_crop(ins.xyz, ins.mask), protocol=4))
+        gts.append({"obj_id": ins.obj_id, "cam_R_m2c": ins.R, "cam_t_m2c": ins.t * 1000.0})
+        infos.append(ins.info)
+    tables["gt"][im_id] = gts
+    tables["camera"][im_id] = {"cam_K": K, "depth_scale": depth_scale, "cam_R_w2c": R_w2c,
+                               "cam_t_w2c": t_w2c * 1000.0}
+    tables["info"][im_id] = infos
+
+
+def write_tables(chunk: Path, tables: dict) -> None:
+    """The chunk's three JSON files (bop_toolkit formatting)."""
+    io.save_scene_gt(chunk / "scene_gt.json", tables["gt"])
+    io.save_scene_camera(chunk / "scene_camera.json", tables["camera"])
+    io.save_scene_gt_info(chunk / "scene_gt_info.json", tables["info"])

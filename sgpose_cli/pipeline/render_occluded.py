@@ -1,0 +1,132 @@
+"""`sgpose render-occluded` as a step: one unit per chunk of images, written under temporary
+names and renamed when complete, so a killed run resumes at the first incomplete chunk."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from sgpose_cli.bop import io
+from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.generate import backgrounds as bgs
+from sgpose_cli.generate import layout
+from sgpose_cli.generate.compose import render_frame
+from sgpose_cli.generate.config import GenerateConfig
+from sgpose_cli.generate.objects import ObjectGaussian, load_object
+from sgpose_cli.generate.writer import write_frame, write_tables
+from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
+from sgpose_cli.pipeline.reconstruct import object_ids
+from sgpose_cli.steps.atomic import atomic_dir
+from sgpose_cli.steps.config import resolve_checked, save_run_config
+from sgpose_cli.steps.engine import Unit
+from sgpose_cli.views.views_file import load_views, views_path
+
+
+def views_camera(doc: dict) -> tuple[np.ndarray, int, int]:
+    """K and image size of a views file's dataset (its camera.json, else the first image)."""
+    K = np.asarray(doc["selected"][0]["cam_K"], float).reshape(3, 3)
+    cam = Path(doc["dataset"]) / "camera.json"
+    if cam.is_file():
+        c = io.load_camera(cam)
+        return K, int(c["width"]), int(c["height"])
+    img = io.read_image(Path(doc["dataset"]) / doc["selected"][0]["rgb"])
+    return K, img.shape[1], img.shape[0]
+
+
+class SceneSource:
+    """The SceneSpec of every image index, reproducible from the seed alone."""
+
+    def __init__(self, ws: Path, cfg: GenerateConfig, objects: dict[int, ObjectGaussian],
+                 poses: Path | None):
+        self.cfg, self.objects = cfg, objects
+        if cfg.layout == "split":
+            if poses is None:
+                raise InvalidInputError(None, "--layout split needs --poses DIR/train_pbr")
+            self.scenes = layout.split_scenes(poses, set(objects))[:cfg.n]
+            self.n = len(self.scenes)
+            return
+        docs = {}
+        for o in objects:
+            vf = views_path(ws, o)
+            if not vf.is_file():
+                raise InvalidInputError(vf, f"views file of object {o} is missing: `sgpose "
+                                            f"select-views --obj {o}` writes it")
+            docs[o] = load_views(vf)
+        self.ranges = {o: layout.view_range(d) for o, d in docs.items()}
+        self.K, self.w, self.h = views_camera(next(iter(docs.values())))
+        self.n = cfg.n
+
+    def __call__(self, index: int, rng: np.random.Generator) -> layout.SceneSpec:
+        cfg, objs = self.cfg, list(self.objects.values())
+        if cfg.layout == "split":
+            return self.scenes[index]
+        if cfg.layout == "sphere":
+            o = objs[index % len(objs)]
+            return layout.sphere(o, self.ranges[o.obj_id], self.K, self.w, self.h, rng)
+        return layout.tabletop(objs, layout.merged(list(self.ranges.values())), self.K, self.w,
+                               self.h, rng, cfg.distractors)
+
+
+def render_chunk(ws: Path, cfg: GenerateConfig, source: SceneSource, chunk: int,
+                 bg_files: list[Path] | None, ctx: StepContext) -> dict:
+    """Render and write one chunk; returns counts and summed stage times (s)."""
+    first = chunk * cfg.chunk_size
+    count = min(cfg.chunk_size, source.n - first)
+    tables: dict = {"gt": {}, "camera": {}, "info": {}}
+    times = {"render_s": 0.0, "masks_s": 0.0, "xyz_s": 0.0}
+    n_inst = 0
+    with atomic_dir(ws / cfg.split / f"{chunk:06d}") as tmp, \
+            atomic_dir(ws / "xyz_crop" / cfg.split / f"{chunk:06d}") as xtmp:
+        for im_id in range(count):
+            rng = np.random.default_rng([cfg.seed, chunk, im_id])
+            spec = source(first + im_id, rng)
+            bg = (bgs.from_folder(bg_files, rng, spec.width, spec.height) if bg_files else
+                  bgs.procedural(rng, spec.width, spec.height))
+            frame = render_frame(spec, source.objects, rng, bg, cfg.light_jitter,
+                                 cfg.noise_sigma)
+            write_frame(tmp, xtmp, im_id, frame, np.asarray(spec.K, float), spec.R_w2c,
+                        spec.t_w2c, cfg.image_format, cfg.jpg_quality, cfg.depth_scale, tables)
+            for k in times:
+                times[k] += frame.times[k]
+            n_inst += len(frame.instances)
+            ctx.progress(f"render-occluded {cfg.split}/{chunk:06d}", im_id + 1, count,
+                         f"{n_inst} instances")
+        write_tables(tmp, tables)
+    return {"images": count, "instances": n_inst, **{k: round(v, 3) for k, v in times.items()}}
+
+
+def run_render_occluded(ctx: StepContext, objs: list[str], cli_values: dict,
+                        poses: Path | None = None, backgrounds: Path | None = None,
+                        eval_model: Path | None = None) -> StepRun:
+    """Render the synthetic split of the reconstructed objects (config: CLI > env > toml)."""
+    ws = ctx.workspace
+    cfg = resolve_checked("render-occluded", GenerateConfig(), cli_values, ws, ctx.log)
+    ids = object_ids(ws, objs)
+    objects = {o: load_object(ws, o) for o in ids}
+    bg_files = bgs.list_images(backgrounds) if backgrounds is not None else None
+    source = SceneSource(ws, cfg, objects, poses)
+    inputs = [o.path for o in objects.values()] + [views_path(ws, o) for o in ids
+                                                   if views_path(ws, o).is_file()]
+    params = {**dataclasses.asdict(cfg), "objects": ids, "poses": as_path(poses),
+              "backgrounds": as_path(backgrounds), "n_images": source.n}
+
+    def unit(chunk: int) -> Unit:
+        d = ws / cfg.split / f"{chunk:06d}"
+        return Unit(f"{cfg.split}-{chunk:06d}", {**params, "chunk": chunk}, inputs,
+                    [d / "scene_gt.json", d / "scene_gt_info.json",
+                     ws / "xyz_crop" / cfg.split / f"{chunk:06d}"],
+                    run=lambda: render_chunk(ws, cfg, source, chunk, bg_files, ctx),
+                    seed=cfg.seed)
+
+    n_chunks = math.ceil(source.n / cfg.chunk_size)
+    results = ctx.engine("render-occluded").run([unit(c) for c in range(n_chunks)])
+    outputs = {"split": str(ws / cfg.split), "xyz_crop": str(ws / "xyz_crop" / cfg.split)}
+    if not ctx.dry_run:
+        save_run_config(ws, "render-occluded", cfg, {"objects": ids})
+        if eval_model is not None:
+            from sgpose_cli.metrics.generate_eval import score_split
+            outputs["eval_model"] = score_split(ws, cfg.split, Path(eval_model), ids)
+    return StepRun(results, outputs)
