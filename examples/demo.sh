@@ -15,6 +15,8 @@ echo "== select-views: 10 uniform views per object with visib_fract >= 0.9"
 $SG select-views --dataset "$DS" --obj mug --obj block --n 10 --min-visib 0.9
 echo "== reconstruct: the mug's object Gaussian from its 10 views (short demo schedule)"
 $SG reconstruct --obj mug --iterations 1000 --resolution 80 --eval-model "$DS/models/obj_000001.ply"
+echo "== reconstruct: the block's (no GT scoring)"
+$SG reconstruct --obj block --iterations 1000 --resolution 80
 echo "== render-view: one view of the reconstructed splat file"
 python - "$WS" <<'PY'
 import json, sys
@@ -41,6 +43,11 @@ Path(sys.argv[2]).parent.mkdir(parents=True, exist_ok=True)
 Path(sys.argv[2]).write_text(format_results(ests))
 PY
 $SG eval --dataset "$DS" --results "$WS/results/gtshift_example-test.csv"
+echo "== render-occluded: 24 tabletop images of both object Gaussians (masks, depth, XYZ), scored against the GT meshes"
+$SG render-occluded --obj mug,block --n 24 --chunk-size 12 --eval-model "$DS/models"
+echo "== export-bop: a self-contained BOP training set, with the real views no object holds out"
+$SG export-bop --include-real
+$SG validate --dataset "$WS/bop/example" --split train_pbr
 echo "== status"
 $SG status
 echo
@@ -49,4 +56,6 @@ echo "  dataset          $DS"
 echo "  views            $WS/views/obj_00000{1,2}/views.json (+ views.png)"
 echo "  object Gaussian  $WS/splats/obj_000001/{point_cloud.ply,metrics.json,train_curve.png,views.png,depth_error.png}"
 echo "  render-view      $WS/render_view.{npz,png}"
+echo "  training split   $WS/train_pbr/ (+ $WS/xyz_crop/train_pbr/, $WS/generate_eval/train_pbr.json)"
+echo "  BOP export       $WS/bop/example/{train_pbr,train_real,xyz_crop,models,models_eval}"
 echo "  eval report      $WS/eval/gtshift_example-test/{summary.json,errors.csv,recall_curves.png}"

@@ -357,7 +357,8 @@ class Model:
 
 
 def load_ply(path: str | Path) -> Model:
-    """Read a PLY mesh (ASCII or binary, optional vertex colours) through trimesh."""
+    """Read a PLY mesh or point cloud (ASCII or binary, optional vertex colours) through
+    trimesh."""
     import trimesh
 
     path = Path(path)
@@ -369,9 +370,16 @@ def load_ply(path: str | Path) -> Model:
         raise InvalidInputError(path, f"cannot read PLY model ({e})") from None
     pts = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    colors = None
+    if pts.size == 0:     # a point cloud (no faces), e.g. an exported reconstruction
+        cloud = trimesh.load(str(path), process=False)
+        pts = np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        faces = np.zeros((0, 3), np.int64)
+        cc = getattr(cloud, "colors", None)
+        if cc is not None and len(cc) == len(pts):
+            colors = np.asarray(cc)[:, :3].astype(np.uint8)
     if pts.size == 0:
         raise InvalidInputError(path, "model has no vertices")
-    colors = None
     vc = getattr(mesh.visual, "vertex_colors", None)
     if getattr(mesh.visual, "kind", None) == "vertex" and vc is not None and len(vc) == len(pts):
         colors = np.asarray(vc)[:, :3].astype(np.uint8)

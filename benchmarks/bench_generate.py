@@ -1,0 +1,157 @@
+"""Synthetic data generation: tabletop scenes per second end to end (render + masks + XYZ +
+encode + write), for the numba forward-only pass and the PyTorch reference path, with the GT
+mesh z-buffer renderer on the same scenes (joint + per-instance masks, what `sgpose masks`
+does) as a second baseline, all in one run.
+
+Objects: the reconstructions of a workspace (`--workspace WS --obj ape,can,...`, e.g. the LM-O
+workspace of bench_reconstruct.py); without one, short reconstructions of the example dataset's
+two objects are made first. Prints per-stage ms, surfels and pairs per scene, peak RSS.
+Run: .venv/bin/python benchmarks/bench_generate.py [--workspace WS --obj ape,can,cat,driller,eggbox]
+     [--scenes 40] [--gt-models DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from _common import REPO, peak_rss_mib
+
+from sgpose_cli.generate import backgrounds, layout
+from sgpose_cli.generate.compose import render_frame
+from sgpose_cli.generate.objects import load_object
+from sgpose_cli.generate.writer import write_frame, write_tables
+from sgpose_cli.pipeline.render_occluded import views_camera
+from sgpose_cli.views.views_file import load_views, views_path
+
+
+def sg(ws: Path, *args: str) -> None:
+    p = subprocess.run([sys.executable, "-m", "sgpose_cli.cli.main", "-q", "-w", str(ws), *args],
+                       capture_output=True, text=True, cwd=REPO)
+    assert p.returncode == 0, p.stderr
+
+
+def example_workspace() -> tuple[Path, list[int], Path]:
+    ws = Path(tempfile.mkdtemp(prefix="bench_gen_"))
+    sg(ws, "make-example", "--n", "30")
+    sg(ws, "select-views", "--dataset", str(ws / "example"), "--obj", "1,2", "--n", "10",
+       "--min-visib", "0.6")
+    sg(ws, "reconstruct", "--obj", "1,2", "--iterations", "600", "--resolution", "96")
+    return ws, [1, 2], ws / "example" / "models"
+
+
+def scenes(ws: Path, ids: list[int], n: int, distractors: int):
+    objs = [load_object(ws, o) for o in ids]
+    docs = [load_views(views_path(ws, o)) for o in ids]
+    vr = layout.merged([layout.view_range(d) for d in docs])
+    K, w, h = views_camera(docs[0])
+    out = []
+    for i in range(n):
+        rng = np.random.default_rng([0, i])
+        out.append((layout.tabletop(objs, vr, K, w, h, rng, distractors), rng))
+    return {o.obj_id: o for o in objs}, out
+
+
+def run_fast(objects, specs, out: Path) -> dict:
+    """End to end through the writer; returns per-stage seconds."""
+    st = {"render_s": 0.0, "masks_s": 0.0, "xyz_s": 0.0, "write_s": 0.0}
+    tables: dict = {"gt": {}, "camera": {}, "info": {}}
+    surf, pairs = [], []
+    t0 = time.perf_counter()
+    for im, (spec, rng) in enumerate(specs):
+        bg = backgrounds.procedural(rng, spec.width, spec.height)
+        f = render_frame(spec, objects, rng, bg, 0.2)
+        tw = time.perf_counter()
+        write_frame(out, out / "xyz", im, f, spec.K, spec.R_w2c, spec.t_w2c, "jpg", 95, 0.1,
+                    tables)
+        st["write_s"] += time.perf_counter() - tw
+        for k in ("render_s", "masks_s", "xyz_s"):
+            st[k] += f.times[k]
+        surf.append(f.n_surfels)
+        pairs.append(f.n_pairs)
+    write_tables(out, tables)
+    st["total_s"] = time.perf_counter() - t0
+    st["surfels"], st["pairs"] = float(np.mean(surf)), float(np.mean(pairs))
+    return st
+
+
+def run_reference(objects, specs) -> float:
+    """Seconds per scene of the PyTorch reference path (render only)."""
+    import sgpose_cli.generate.compose as comp
+    from sgpose_cli.splat.instances import render_instances_reference
+    orig = comp.render_instances
+    comp.render_instances = render_instances_reference
+    try:
+        t0 = time.perf_counter()
+        for spec, rng in specs:
+            render_frame(spec, objects, rng, np.zeros((spec.height, spec.width, 3), np.uint8))
+        return (time.perf_counter() - t0) / len(specs)
+    finally:
+        comp.render_instances = orig
+
+
+def run_meshes(models_dir: Path, specs) -> float:
+    """Seconds per scene of the GT mesh z-buffer: joint and per-instance masks."""
+    from sgpose_cli.bop import io
+    from sgpose_cli.meshrender.gt_info import instance_gt
+    models = {}
+    t_total = 0.0
+    for spec, _ in specs:
+        ms = []
+        for o, _, _ in spec.instances:
+            if o not in models:
+                models[o] = io.load_ply(models_dir / f"obj_{o:06d}.ply")
+            ms.append(models[o])
+        poses = [(R, t * 1000.0) for _, R, t in spec.instances]
+        t0 = time.perf_counter()
+        instance_gt(ms, poses, np.asarray(spec.K), spec.width, spec.height)
+        t_total += time.perf_counter() - t0
+    return t_total / len(specs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workspace", type=Path, default=None)
+    ap.add_argument("--obj", default="")
+    ap.add_argument("--scenes", type=int, default=40)
+    ap.add_argument("--reference-scenes", type=int, default=2)
+    ap.add_argument("--distractors", type=int, default=1)
+    ap.add_argument("--gt-models", type=Path, default=None)
+    a = ap.parse_args()
+    torch.set_num_threads(2)
+    if a.workspace is None:
+        ws, ids, gt_models = example_workspace()
+    else:
+        ws, ids, gt_models = a.workspace, [int(x) for x in a.obj.split(",")], a.gt_models
+    objects, specs = scenes(ws, ids, a.scenes + 1, a.distractors)
+    out = Path(tempfile.mkdtemp(prefix="bench_gen_out_"))
+    run_fast(objects, specs[:1], out / "warm")            # numba compile
+    fast = run_fast(objects, specs[1:], out / "run")
+    n = a.scenes
+    ref = run_reference(objects, specs[1:1 + a.reference_scenes])
+    mesh = run_meshes(gt_models, specs[1:]) if gt_models is not None else None
+    w, h = specs[0][0].width, specs[0][0].height
+    print(f"tabletop scenes of {len(ids)} objects + {a.distractors} distractor(s), {w}x{h}, "
+          f"{n} scenes; surfels per scene {fast['surfels']:.0f}, pairs {fast['pairs']:.0f}")
+    print(f"{'path':<34}{'scenes/s':>10}{'ms/scene':>10}")
+    print(f"{'fast, end to end (render..write)':<34}{n / fast['total_s']:>10.2f}"
+          f"{1000 * fast['total_s'] / n:>10.1f}")
+    for k in ("render_s", "masks_s", "xyz_s", "write_s"):
+        print(f"{'  ' + k[:-2] + ' (ms)':<34}{'':>10}{1000 * fast[k] / n:>10.1f}")
+    print(f"{'PyTorch reference, render only':<34}{1 / ref:>10.2f}{1000 * ref:>10.1f}"
+          f"   x{ref / (fast['render_s'] / n):.1f} slower than the fast render")
+    if mesh is not None:
+        print(f"{'GT mesh z-buffer, masks only':<34}{1 / mesh:>10.2f}{1000 * mesh:>10.1f}"
+              f"   (a CAD baseline: {mesh / (fast['render_s'] / n):.2f} x the fast render)")
+    print(f"50k images at this rate: {50000 * fast['total_s'] / n / 3600:.2f} h; "
+          f"peak RSS {peak_rss_mib() / 1024:.2f} GiB")
+
+
+if __name__ == "__main__":
+    main()
