@@ -1,0 +1,96 @@
+"""GDR-Net pose parametrisations: 6D rotations, allocentric <-> egocentric, SITE, ROI crops,
+farthest points, PnP-RANSAC."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sgpose_cli.geometry.rotations import random_rotation
+from sgpose_cli.pose import geometry as pg
+
+
+def _rots(n, seed=0):
+    g = np.random.default_rng(seed)
+    return torch.as_tensor(np.stack([random_rotation(g) for _ in range(n)]))
+
+
+def test_rot6d_round_trip_is_orthonormal_and_continuous():
+    R = _rots(50)
+    assert torch.allclose(pg.rot6d_to_matrix(pg.matrix_to_rot6d(R)), R, atol=1e-12)
+    d6 = torch.randn(200, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    M = pg.rot6d_to_matrix(d6)
+    eye = torch.eye(3, dtype=torch.float64).expand(200, 3, 3)
+    assert torch.allclose(M.transpose(1, 2) @ M, eye, atol=1e-12)
+    assert torch.allclose(torch.linalg.det(M), torch.ones(200, dtype=torch.float64))
+    # continuity: a small step in the 6D input moves the rotation a little
+    step = pg.rot6d_to_matrix(d6 + 1e-6 * torch.randn_like(d6)) - M
+    assert step.abs().max() < 1e-4
+
+
+def test_allocentric_round_trip_and_meaning():
+    R = _rots(20, 2)
+    g = np.random.default_rng(3)
+    t = torch.as_tensor(np.c_[g.uniform(-0.3, 0.3, (20, 2)), g.uniform(0.5, 1.5, 20)])
+    allo = pg.ego_to_allo(R, t)
+    assert torch.allclose(pg.allo_to_ego(allo, t), R, atol=1e-12)
+    # on the optical axis allocentric and egocentric agree
+    t0 = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
+    assert torch.allclose(pg.ego_to_allo(R[:1], t0), R[:1], atol=1e-12)
+    # the ray rotation takes the optical axis to the ray
+    z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    Rr = pg.ray_rotation(t)
+    assert torch.allclose(Rr @ z, t / t.norm(dim=1, keepdim=True), atol=1e-12)
+
+
+def test_site_round_trip():
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+    g = np.random.default_rng(4)
+    for _ in range(20):
+        t = np.array([*g.uniform(-0.2, 0.2, 2), g.uniform(0.5, 1.5)])
+        c, wh, r = g.uniform(100, 500, 2), g.uniform(40, 200, 2), g.uniform(0.2, 1.0)
+        s = pg.site_encode(t, K, c, wh, r)
+        back = pg.site_decode(torch.as_tensor(s[None]), torch.as_tensor(K[None]),
+                              torch.as_tensor(c[None]), torch.as_tensor(wh[None]),
+                              torch.as_tensor([r]))
+        assert np.allclose(back.numpy()[0], t, atol=1e-12)
+
+
+def test_roi_crop_maps_the_box_centre_to_the_crop_centre():
+    c, s = pg.roi_box(np.array([100, 50, 80, 40]), (640, 480), None)
+    assert np.allclose(c, [140, 70]) and s == 120
+    M = pg.crop_matrix(c, s, 64)
+    assert np.allclose(M @ [140, 70, 1], [32, 32]) and np.allclose(M @ [80, 10, 1], [0, 0])
+    img = np.zeros((480, 640), np.uint8)
+    img[60:80, 130:150] = 1
+    roi = pg.crop(img, c, s, 64, nearest=True)
+    ys, xs = np.nonzero(roi)
+    assert abs(xs.mean() - 32) < 1.5 and abs(ys.mean() - 32) < 1.5
+    g = np.random.default_rng(0)
+    cs = [pg.roi_box(np.array([100, 50, 80, 40]), (640, 480), g) for _ in range(200)]
+    scales = np.array([x[1] for x in cs])
+    assert 90 <= scales.min() and scales.max() <= 150 and scales.std() > 5
+
+
+def test_farthest_points_spread_over_the_cloud():
+    g = np.random.default_rng(5)
+    pts = g.normal(size=(2000, 3))
+    f = pg.farthest_points(pts, 8)
+    d = np.linalg.norm(f[:, None] - f[None], axis=-1)[np.triu_indices(8, 1)]
+    rnd = pts[:8]
+    dr = np.linalg.norm(rnd[:, None] - rnd[None], axis=-1)[np.triu_indices(8, 1)]
+    assert d.min() > dr.min() and len({tuple(p) for p in f}) == 8
+
+
+def test_pnp_ransac_recovers_a_pose_from_noiseless_correspondences():
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+    g = np.random.default_rng(6)
+    R = random_rotation(g)
+    t = np.array([0.05, -0.03, 0.8])
+    X = g.uniform(-0.05, 0.05, (300, 3))
+    P = X @ R.T + t
+    uv = (P @ K.T)[:, :2] / P[:, 2:3]
+    uv[:30] += g.normal(0, 40, (30, 2))          # 10 % outliers
+    Rp, tp, n = pg.pnp_ransac(X, uv, K)
+    ang = np.degrees(np.arccos(np.clip((np.trace(Rp.T @ R) - 1) / 2, -1, 1)))
+    assert n >= 260 and np.linalg.norm(tp - t) * 1000 < 1.0 and ang < 0.1
