@@ -48,6 +48,10 @@ $SG render-occluded --obj mug,block --n 24 --chunk-size 12 --eval-model "$DS/mod
 echo "== export-bop: a self-contained BOP training set, with the real views no object holds out"
 $SG export-bop --include-real
 $SG validate --dataset "$WS/bop/example" --split train_pbr
+echo "== train-pose: the GDR-Net-style network on the export (tiny preset: a smoke run, not a model)"
+$SG train-pose --dataset "$WS/bop/example" --preset tiny
+echo "== eval --model: its poses on the real test images (oracle boxes), scored as eval --results"
+$SG eval --dataset "$DS" --model "$WS/pose/example" --oracle-boxes
 echo "== status"
 $SG status
 echo
@@ -58,4 +62,6 @@ echo "  object Gaussian  $WS/splats/obj_000001/{point_cloud.ply,metrics.json,tra
 echo "  render-view      $WS/render_view.{npz,png}"
 echo "  training split   $WS/train_pbr/ (+ $WS/xyz_crop/train_pbr/, $WS/generate_eval/train_pbr.json)"
 echo "  BOP export       $WS/bop/example/{train_pbr,train_real,xyz_crop,models,models_eval}"
+echo "  pose model       $WS/pose/example/{model.pt,train_curve.png,log.json}"
+echo "  pose results     $WS/results/sgpose-example_example-test{.csv,_overlays.png}"
 echo "  eval report      $WS/eval/gtshift_example-test/{summary.json,errors.csv,recall_curves.png}"

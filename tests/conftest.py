@@ -39,6 +39,31 @@ def example_copy(example_root, tmp_path) -> Path:
     return dst
 
 
+@pytest.fixture(scope="session")
+def recon_ws(example_root, tmp_path_factory):
+    """A workspace with short reconstructions (500 iterations, 48 px) of the mug and block
+    (read-only by convention: copy it before writing)."""
+    from sgpose_cli.cli.main import main
+    ws = tmp_path_factory.mktemp("gen") / "ws"
+    assert main(["-q", "-w", str(ws), "select-views", "--dataset", str(example_root), "--obj",
+                 "mug,block", "--n", "6", "--min-visib", "0.6"]) == 0
+    assert main(["-q", "-w", str(ws), "reconstruct", "--obj", "mug,block", "--iterations",
+                 "500", "--resolution", "48"]) == 0
+    return ws
+
+
+@pytest.fixture(scope="session")
+def example_export(recon_ws, tmp_path_factory):
+    """recon_ws's copy with 12 rendered tabletop images exported with train_real."""
+    from sgpose_cli.cli.main import main
+    ws = tmp_path_factory.mktemp("export") / "ws"
+    shutil.copytree(recon_ws, ws)
+    assert main(["-q", "-w", str(ws), "render-occluded", "--obj", "mug,block", "--n",
+                 "12"]) == 0
+    assert main(["-q", "-w", str(ws), "export-bop", "--include-real"]) == 0
+    return ws
+
+
 class CliResult:
     def __init__(self, code: int, out: str, err: str):
         self.code, self.out, self.err = code, out, err

@@ -14,18 +14,6 @@ import pytest
 from sgpose_cli.bop import io
 
 
-@pytest.fixture(scope="module")
-def recon_ws(example_root, tmp_path_factory):
-    """A workspace with short reconstructions (500 iterations, 48 px) of the mug and block."""
-    from sgpose_cli.cli.main import main
-    ws = tmp_path_factory.mktemp("gen") / "ws"
-    assert main(["-q", "-w", str(ws), "select-views", "--dataset", str(example_root), "--obj",
-                 "mug,block", "--n", "6", "--min-visib", "0.6"]) == 0
-    assert main(["-q", "-w", str(ws), "reconstruct", "--obj", "mug,block", "--iterations",
-                 "500", "--resolution", "48"]) == 0
-    return ws
-
-
 def _copy(recon_ws, tmp_path):
     ws = tmp_path / "ws"
     shutil.copytree(recon_ws, ws, ignore=shutil.ignore_patterns("train_pbr", "xyz_crop", "bop"))

@@ -19,7 +19,16 @@ from sgpose_cli.cli.common import AppContext, split_objs, step_context, step_opt
               help="BOP dataset root (GT poses, models_eval/ or models/).")
 @click.option("--split", default="test", show_default=True, help="Split the results are for.")
 @click.option("--results", "results_path", type=click.Path(path_type=Path, dir_okay=False),
-              required=True, help="BOP19 results CSV (scene_id,im_id,obj_id,score,R,t,time).")
+              default=None, help="BOP19 results CSV (scene_id,im_id,obj_id,score,R,t,time).")
+@click.option("--model", "model_dir", type=click.Path(path_type=Path, file_okay=False),
+              default=None, help="A trained pose model (WORKSPACE/pose/NAME): estimate poses on "
+                                 "the split's real images, then score them.")
+@click.option("--oracle-boxes", is_flag=True,
+              help="With --model: crop at the GT visible boxes (labelled as such).")
+@click.option("--detections", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="With --model: boxes from a BOP22 COCO or GDRNPP detection file.")
+@click.option("--solver", type=click.Choice(["patch-pnp", "ransac"]), default="patch-pnp",
+              show_default=True, help="With --model: the pose from Patch-PnP or PnP-RANSAC.")
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="Targets file [default: DATASET/test_targets_bop19.json, "
                                  "else every GT instance].")
@@ -30,16 +39,26 @@ from sgpose_cli.cli.common import AppContext, split_objs, step_context, step_opt
               help="Report folder [default: WORKSPACE/eval/<results name>].")
 @step_options
 @click.pass_context
-def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path,
+def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path | None,
+             model_dir: Path | None, oracle_boxes: bool, detections: Path | None, solver: str,
              targets_path: Path | None, objs: tuple[str, ...], out: Path | None,
              force: bool, dry_run: bool, as_json: bool, checksum: bool, wait: bool) -> None:
-    """Score pose estimates against the dataset's GT as bop_toolkit does."""
+    """Score pose estimates (a results CSV, or a trained model's on the split's real images)
+    against the dataset's GT as bop_toolkit does."""
     from sgpose_cli.pipeline.evaluate import run_eval
 
     app: AppContext = ctx.obj
     t0 = time.time()
-    res, doc, label = run_eval(step_context(app, force, dry_run, checksum, wait), dataset,
-                               results_path, split, targets_path, split_objs(objs), out)
+    sctx = step_context(app, force, dry_run, checksum, wait)
+    if (results_path is None) == (model_dir is None):
+        raise click.UsageError("give exactly one of --results FILE and --model DIR")
+    if model_dir is not None:
+        from sgpose_cli.pipeline.eval_model import run_eval_model
+        res, doc, label = run_eval_model(sctx, dataset, model_dir, split, oracle_boxes,
+                                         detections, solver, out)
+    else:
+        res, doc, label = run_eval(sctx, dataset, results_path, split, targets_path,
+                                   split_objs(objs), out)
     doc["elapsed_s"] = round(time.time() - t0, 3)
     if as_json:
         sys.stdout.write(json.dumps(doc, default=str) + "\n")
@@ -48,6 +67,10 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path,
         click.echo(f"eval {res.unit}: {res.status} ({res.reason})")
         return
     _print_table(doc, label)
+    if model_dir is not None:
+        click.echo(f"boxes: {doc['boxes']}; solver {doc['solver']}; {doc['instances']} "
+                   f"instances, {doc['ms_per_instance']} ms each; excluded (reconstruction "
+                   f"views): {doc['excluded_reconstruction_views']}; overlays {doc['overlays']}")
 
 
 def _print_table(doc: dict, label: dict[int, str]) -> None:

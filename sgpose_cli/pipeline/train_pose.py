@@ -1,0 +1,103 @@
+"""`sgpose train-pose` as a step: one unit per exported dataset, resumable from its checkpoint;
+writes WORKSPACE/pose/NAME/ (model.pt, ckpt/, config.toml, log.json, train_curve.png)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from sgpose_cli.bop import io
+from sgpose_cli.bop.dataset import dataset_obj_names
+from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
+from sgpose_cli.pose.config import PoseConfig, pose_preset
+from sgpose_cli.steps.atomic import atomic_write_bytes, atomic_write_text
+from sgpose_cli.steps.config import resolve_checked, save_run_config, to_toml
+from sgpose_cli.steps.engine import Unit
+
+
+def dataset_classes(root: Path, objs: list[str]) -> list[int]:
+    """The objects to train: the requested ones, or every object of models_info.json."""
+    info = root / "models" / "models_info.json"
+    if not info.is_file():
+        raise InvalidInputError(info, "missing: the dataset has no models_info.json (an "
+                                      "`sgpose export-bop` dataset has one)")
+    have = sorted(io.load_models_info(info))
+    if not objs:
+        return have
+    ids = resolve_objs(objs, dataset_obj_names(io.BopDataset(root)))
+    for o in ids:
+        if o not in have:
+            raise InvalidInputError(info, f"object {o} is not in the dataset (it has {have})")
+    return ids
+
+
+def curve_png(path: Path, log: list[dict], val: list[dict]) -> None:
+    """Loss terms and the validation ADD-0.1d against iterations."""
+    import io as _io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 3.8))
+    its = [r["it"] for r in log]
+    for k in ("loss", "xyz", "mask", "region", "pm", "centroid", "z"):
+        ax[0].plot(its, [r[k] for r in log], lw=1, label=k)
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("iteration")
+    ax[0].set_ylabel("loss terms (log scale)")
+    ax[0].legend(fontsize=7)
+    v = [r for r in val if r]
+    ax[1].plot([r["it"] for r in v], [r["val_add01"] for r in v], "o-")
+    ax[1].set_xlabel("iteration")
+    ax[1].set_ylabel("ADD-0.1d, held-back synthetic")
+    ax[1].set_ylim(0, 1)
+    fig.tight_layout()
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values: dict,
+                   preset: str = "lite") -> StepRun:
+    """Train the pose network on an exported dataset (config: CLI > env > toml > preset)."""
+    from sgpose_cli.pose.infer import save_model
+    from sgpose_cli.pose.train import PoseTraining
+
+    ws, root = ctx.workspace, Path(dataset)
+    cfg: PoseConfig = resolve_checked("train-pose", pose_preset(preset), cli_values, ws,
+                                      ctx.log)
+    if not root.is_dir():
+        raise InvalidInputError(root, "the dataset folder is missing")
+    classes = dataset_classes(root, objs)
+    out = ws / "pose" / root.name
+
+    def run() -> dict:
+        tr = PoseTraining(root, out, cfg, classes)
+        if tr.resumed_at:
+            ctx.log(f"train-pose {root.name}: resuming at iteration {tr.resumed_at}/"
+                    f"{cfg.iterations} from {tr.ckpt}")
+        tr.train(lambda r: ctx.progress(f"train-pose {root.name}", r["it"], cfg.iterations,
+                                        f"loss {r['loss']:.3f}"))
+        save_model(out / "model.pt", tr.net, cfg, classes, tr.models)
+        atomic_write_text(out / "config.toml", to_toml("train-pose", dataclasses.asdict(cfg)))
+        atomic_write_text(out / "log.json", json.dumps({"train": tr.log, "val": tr.val_log,
+                                                        "classes": classes,
+                                                        "instances": len(tr.syn),
+                                                        "real_instances": len(tr.real)}))
+        curve_png(out / "train_curve.png", tr.log, tr.val_log)
+        last = tr.val_log[-1] if tr.val_log else {}
+        return {"iterations": tr.it, "train_minutes": round(tr.elapsed / 60, 2),
+                "instances": len(tr.syn), "real_instances": len(tr.real),
+                "final_loss": round(tr.log[-1]["loss"], 4), **last}
+
+    inputs = [root / "models" / "models_info.json"] + sorted(root.glob("train_*/*/scene_gt.json"))
+    unit = Unit(root.name, {**dataclasses.asdict(cfg), "dataset": str(root.resolve()),
+                            "classes": classes}, inputs, [out / "model.pt"], run, seed=cfg.seed)
+    results = ctx.engine("train-pose").run([unit])
+    if not ctx.dry_run:
+        save_run_config(ws, "train-pose", cfg)
+    return StepRun(results, {"model": str(out / "model.pt")})

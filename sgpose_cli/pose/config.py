@@ -1,0 +1,89 @@
+"""Parameters of `sgpose train-pose`, with the tiny / lite / full presets (CPU-measured sizes
+for lite: ResNet-18 layout at widths 32-64-128-256, 128 px ROIs, 32x32 maps, 64-channel head)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sgpose_cli.steps.config import with_values
+
+
+@dataclass
+class PoseConfig:
+    """Defaults of `sgpose train-pose` (the lite preset)."""
+
+    preset: str = "lite"
+    """tiny (tests, seconds), lite (CPU) or full (GPU)."""
+    in_res: int = 128
+    """ROI input side (px); the geometry maps are in_res / 4."""
+    widths: tuple = (32, 64, 128, 256)
+    """Backbone stage widths."""
+    head_ch: int = 64
+    """Geometry-head channels."""
+    pnp_ch: int = 64
+    """Patch-PnP channels."""
+    fc: tuple = (256, 128)
+    """Patch-PnP fully connected widths."""
+    regions: int = 32
+    """Surface regions per object (farthest points of the reconstruction)."""
+    batch: int = 16
+    """ROIs per iteration."""
+    iterations: int = 10000
+    """Training iterations."""
+    lr: float = 1e-3
+    """AdamW learning rate (from scratch)."""
+    weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    warmup: int = 500
+    """Linear warm-up iterations (from 0.001 x lr)."""
+    flat_frac: float = 0.72
+    """Flat share of the run before the cosine decay to 0 (GDRNPP flat_and_anneal)."""
+    real_ratio: float = 1.0 / 11.0
+    """Share of ROIs from train_real when the export has it (the paper: 10 synthetic : 1)."""
+    bg_prob: float = 0.5
+    """Background replacement probability."""
+    colour_prob: float = 0.8
+    """Colour augmentation probability."""
+    val_frac: float = 0.05
+    """Synthetic instances held back for the validation curve."""
+    val_every: int = 500
+    """Iterations between validations."""
+    checkpoint_every: int = 200
+    """Iterations between checkpoints."""
+    seed: int = 0
+    """Seed of the sampling, the augmentation and the initialisation."""
+    threads: int = 2
+    """torch threads."""
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, message) for values training cannot use."""
+        rules = [("preset", self.preset in PRESETS, " or ".join(PRESETS)),
+                 ("in_res", self.in_res >= 32 and self.in_res % 32 == 0, "a multiple of 32"),
+                 ("regions", self.regions >= 1, "at least 1"),
+                 ("batch", self.batch >= 1, "at least 1"),
+                 ("iterations", self.iterations >= 1, "at least 1"),
+                 ("lr", self.lr > 0, "> 0"), ("weight_decay", self.weight_decay >= 0, ">= 0"),
+                 ("flat_frac", 0 <= self.flat_frac <= 1, "in [0, 1]"),
+                 ("real_ratio", 0 <= self.real_ratio <= 1, "in [0, 1]"),
+                 ("val_frac", 0 <= self.val_frac < 1, "in [0, 1)"),
+                 ("checkpoint_every", self.checkpoint_every >= 1, "at least 1"),
+                 ("val_every", self.val_every >= 1, "at least 1")]
+        return [(k, f"must be {w}, got {getattr(self, k)!r}") for k, ok, w in rules if not ok]
+
+
+PRESETS: dict[str, dict] = {
+    "tiny": {"preset": "tiny", "in_res": 64, "widths": (16, 32, 64, 128), "head_ch": 16,
+             "pnp_ch": 16, "fc": (64, 32), "regions": 8, "batch": 4, "iterations": 20,
+             "warmup": 2, "val_every": 10, "checkpoint_every": 10},
+    "lite": {},
+    "full": {"preset": "full", "in_res": 256, "widths": (64, 128, 256, 512), "head_ch": 256,
+             "pnp_ch": 128, "fc": (1024, 256), "regions": 64, "batch": 36, "iterations": 40000,
+             "lr": 8e-4, "weight_decay": 0.01, "warmup": 1000, "threads": 16},
+}
+
+
+def pose_preset(name: str) -> PoseConfig:
+    """The named preset."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r} ({', '.join(PRESETS)})")
+    return with_values(PoseConfig(), PRESETS[name])

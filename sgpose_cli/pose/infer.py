@@ -1,0 +1,86 @@
+"""Poses of a trained network on real images: ROI of a box, one forward pass, then the pose
+from Patch-PnP (allocentric rot6d + SITE) or from PnP-RANSAC on the predicted correspondences
+inside the predicted visible mask (GDRNPP `gdrn_evaluator.py` `process_pnp_ransac`)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sgpose_cli.pose import geometry as pg
+from sgpose_cli.pose.config import PoseConfig
+from sgpose_cli.pose.data import coord2d
+from sgpose_cli.pose.net import GDRNet
+from sgpose_cli.pose.train import net_shape
+from sgpose_cli.steps.atomic import atomic_write_bytes
+
+
+@dataclass
+class PoseModel:
+    """A trained network and what inference needs of each class: the object's box (m)."""
+
+    net: GDRNet
+    cfg: PoseConfig
+    classes: list[int]
+    lo: dict[int, np.ndarray]
+    size: dict[int, np.ndarray]
+
+
+def save_model(path: Path, net: GDRNet, cfg: PoseConfig, classes: list[int], models: dict
+               ) -> None:
+    """Write the final model file (weights, config, classes, boxes)."""
+    import dataclasses
+    import io
+    buf = io.BytesIO()
+    torch.save({"net": net.state_dict(), "cfg": dataclasses.asdict(cfg), "classes": classes,
+                "lo": {o: m.lo for o, m in models.items()},
+                "size": {o: m.size for o, m in models.items()}}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_model(path: Path) -> PoseModel:
+    """Read a model file written by save_model."""
+    st = torch.load(path, weights_only=False)
+    cfg = PoseConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in st["cfg"].items()})
+    net = GDRNet(net_shape(cfg, len(st["classes"])))
+    net.load_state_dict(st["net"])
+    net.eval()
+    return PoseModel(net, cfg, st["classes"], st["lo"], st["size"])
+
+
+@torch.no_grad()
+def estimate(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
+             bbox_xywh: np.ndarray, solver: str = "patch-pnp") -> dict:
+    """Pose of one instance: {R, t (mm), score, time_s}; img (H,W,3) uint8 RGB."""
+    t0 = time.perf_counter()
+    h, w = img.shape[:2]
+    cfg = model.cfg
+    c, s = pg.roi_box(bbox_xywh, (w, h), None)
+    out_r = cfg.in_res // 4
+    roi = pg.crop(img.astype(np.float32) / 255.0, c, s, cfg.in_res).transpose(2, 0, 1)
+    c2d = pg.crop(coord2d(w, h), c, s, out_r, nearest=True).transpose(2, 0, 1)
+    cls = torch.as_tensor([model.classes.index(obj_id)])
+    out = model.net(torch.as_tensor(roi)[None], torch.as_tensor(c2d)[None], cls)
+    vis = torch.sigmoid(out["vis"][0]).numpy()
+    score = float(vis[vis > 0.5].mean()) if (vis > 0.5).any() else float(vis.max())
+    ratio = out_r / s
+    box_wh = np.maximum(np.asarray(bbox_xywh[2:], float), 1.0)
+    t = pg.site_decode(out["site"], torch.as_tensor(K[None]), torch.as_tensor(c[None]),
+                       torch.as_tensor(box_wh[None]), torch.as_tensor([ratio]))
+    R = pg.allo_to_ego(pg.rot6d_to_matrix(out["rot6d"].double()), t.double())[0].numpy()
+    t = t[0].numpy()
+    if solver == "ransac":
+        xyz = torch.sigmoid(out["xyz"][0]).numpy().transpose(1, 2, 0) * model.size[obj_id] + \
+            model.lo[obj_id]
+        uv = c2d.transpose(1, 2, 0) * np.array([w, h])
+        sel = vis > 0.5
+        if sel.sum() >= 6:
+            Rr, tr, n = pg.pnp_ransac(xyz[sel], uv[sel], K)
+            if n >= 4:
+                R, t = Rr, tr
+    return {"R": R, "t": np.asarray(t, float) * 1000.0, "score": score,
+            "time_s": time.perf_counter() - t0}

@@ -1,0 +1,174 @@
+"""Training of the pose network on an exported BOP dataset: AdamW with GDRNPP's flat-and-anneal
+schedule, one class-aware model for the chosen objects, every iteration's samples drawn from
+(seed, iteration) so a checkpoint resumes exactly; a validation curve on held-back synthetic
+instances (ADD-0.1d against the reconstruction's points, Patch-PnP poses)."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io as _io
+import json
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.pose.config import PoseConfig
+from sgpose_cli.pose.data import RoiDataset, index_instances, load_models
+from sgpose_cli.pose.losses import gdrn_losses, predicted_pose
+from sgpose_cli.pose.net import GDRNet, NetShape
+from sgpose_cli.steps.atomic import atomic_write_bytes
+
+
+def lr_factor(it: int, cfg: PoseConfig) -> float:
+    """Linear warm-up from 0.001, flat to flat_frac of the run, then cosine to 0."""
+    if it < cfg.warmup:
+        return 0.001 + (1 - 0.001) * it / max(1, cfg.warmup)
+    start = cfg.flat_frac * cfg.iterations
+    if it <= start:
+        return 1.0
+    return 0.5 * (1 + math.cos(math.pi * (it - start) / max(1.0, cfg.iterations - start)))
+
+
+def net_shape(cfg: PoseConfig, n_classes: int) -> NetShape:
+    """The network sizes of a config."""
+    return NetShape(tuple(cfg.widths), cfg.head_ch, cfg.pnp_ch, tuple(cfg.fc), cfg.regions,
+                    n_classes, cfg.in_res)
+
+
+def config_hash(cfg: PoseConfig, classes: list[int]) -> str:
+    blob = json.dumps([dataclasses.asdict(cfg), classes], sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def add_recall(R_pred: np.ndarray, t_pred: np.ndarray, R: np.ndarray, t: np.ndarray,
+               pts: np.ndarray, diameter: float) -> bool:
+    """ADD < 0.1 d (m)."""
+    d = np.linalg.norm((pts @ R_pred.T + t_pred) - (pts @ R.T + t), axis=1).mean()
+    return bool(d < 0.1 * diameter)
+
+
+class PoseTraining:
+    """The state of one training run: data, network, optimiser, iteration and log."""
+
+    def __init__(self, root: Path, out_dir: Path, cfg: PoseConfig, classes: list[int]):
+        self.root, self.out, self.cfg, self.classes = Path(root), Path(out_dir), cfg, classes
+        torch.set_num_threads(cfg.threads)
+        if not (self.root / "xyz_crop" / "train_pbr").is_dir():
+            raise InvalidInputError(self.root / "xyz_crop" / "train_pbr",
+                                    "missing: no XYZ crops (`sgpose export-bop` writes them)")
+        self.models = load_models(self.root, classes, cfg.regions, seed=cfg.seed)
+        syn = index_instances(self.root, ["train_pbr"], classes)
+        if not syn:
+            raise InvalidInputError(self.root / "train_pbr", f"no usable instance of "
+                                                             f"{classes}")
+        order = np.random.default_rng(cfg.seed).permutation(len(syn))
+        n_val = int(round(cfg.val_frac * len(syn)))
+        self.val = [syn[i] for i in order[:n_val]]
+        self.syn = [syn[i] for i in order[n_val:]]
+        self.real = index_instances(self.root, ["train_real"], classes)
+        mk = lambda items, aug: RoiDataset(self.root, items, self.models, classes,  # noqa: E731
+                                           cfg.in_res, aug, cfg.bg_prob, cfg.colour_prob)
+        self.ds_syn, self.ds_real, self.ds_val = mk(self.syn, True), mk(self.real, True), \
+            mk(self.val, False)
+        torch.manual_seed(cfg.seed)
+        self.net = GDRNet(net_shape(cfg, len(classes)))
+        self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
+                                     weight_decay=cfg.weight_decay)
+        self.it, self.elapsed, self.log, self.val_log = 0, 0.0, [], []
+        self.ckpt = self.out / "ckpt" / "last.pt"
+        self.resumed_at = self._resume()
+        self.points = {o: torch.as_tensor(m.points, dtype=torch.float32)
+                       for o, m in self.models.items()}
+        self.syms = {o: torch.as_tensor(m.symmetries, dtype=torch.float32)
+                     for o, m in self.models.items()}
+
+    def _resume(self) -> int:
+        if not self.ckpt.is_file():
+            return 0
+        st = torch.load(self.ckpt, weights_only=False)
+        if st.get("hash") != config_hash(self.cfg, self.classes):
+            return 0
+        self.net.load_state_dict(st["net"])
+        self.opt.load_state_dict(st["opt"])
+        self.it, self.elapsed, self.log, self.val_log = st["it"], st["elapsed"], st["log"], \
+            st["val"]
+        return self.it
+
+    def save(self) -> None:
+        """Checkpoint the run atomically."""
+        buf = _io.BytesIO()
+        torch.save({"it": self.it, "elapsed": self.elapsed, "log": self.log,
+                    "val": self.val_log, "net": self.net.state_dict(),
+                    "opt": self.opt.state_dict(), "hash": config_hash(self.cfg, self.classes)},
+                   buf)
+        atomic_write_bytes(self.ckpt, buf.getvalue())
+
+    def _draw(self, it: int) -> tuple[RoiDataset, list[int], np.random.Generator]:
+        rng = np.random.default_rng([self.cfg.seed, it])
+        use_real = bool(self.real) and rng.random() < self.cfg.real_ratio
+        ds = self.ds_real if use_real else self.ds_syn
+        return ds, rng.integers(0, len(ds), self.cfg.batch).tolist(), rng
+
+    def step(self, it: int) -> dict[str, float]:
+        """One optimiser step on iteration it's batch; returns the loss terms."""
+        ds, idx, rng = self._draw(it)
+        batch = ds.batch(idx, rng)
+        for g in self.opt.param_groups:
+            g["lr"] = self.cfg.lr * lr_factor(it - 1, self.cfg)
+        self.net.train()
+        out = self.net(batch["roi"], batch["coord2d"], batch["cls"])
+        objs = [self.classes[c] for c in batch["cls"].tolist()]
+        terms = gdrn_losses(out, batch, torch.stack([self.points[o] for o in objs]),
+                            [self.syms[o] for o in objs])
+        loss = sum(terms.values())
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return {"it": it, "loss": float(loss.detach()),
+                **{k: float(v.detach()) for k, v in terms.items()}}
+
+    @torch.no_grad()
+    def validate(self, max_items: int = 64) -> dict[str, float]:
+        """ADD-0.1d recall (Patch-PnP) and mean rotation error on the held-back instances."""
+        if not self.val:
+            return {}
+        self.net.eval()
+        idx = list(range(min(max_items, len(self.val))))
+        hits, errs = [], []
+        for i0 in range(0, len(idx), 16):
+            batch = self.ds_val.batch(idx[i0:i0 + 16], None)
+            out = self.net(batch["roi"], batch["coord2d"], batch["cls"])
+            R, t = predicted_pose(out, batch)
+            for b in range(len(R)):
+                m = self.models[self.classes[int(batch["cls"][b])]]
+                Rg, tg = batch["R"][b].numpy(), batch["t"][b].numpy()
+                hits.append(add_recall(R[b].numpy(), t[b].numpy(), Rg, tg, m.points,
+                                       m.diameter))
+                c = (np.trace(R[b].numpy().T @ Rg) - 1) / 2
+                errs.append(np.degrees(np.arccos(np.clip(c, -1, 1))))
+        return {"it": self.it, "val_add01": float(np.mean(hits)),
+                "val_rot_deg": float(np.mean(errs))}
+
+    def train(self, progress: Callable[[dict], None] | None = None) -> None:
+        """Run (or resume) to cfg.iterations."""
+        cfg = self.cfg
+        while self.it < cfg.iterations:
+            it = self.it + 1
+            t0 = time.perf_counter()
+            rec = self.step(it)
+            self.elapsed += time.perf_counter() - t0
+            self.it = it
+            rec["time_s"] = self.elapsed
+            self.log.append(rec)
+            if it % cfg.val_every == 0 or it == cfg.iterations:
+                self.val_log.append(self.validate())
+            if progress:
+                progress(rec)
+            if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
+                self.save()

@@ -1,0 +1,96 @@
+"""train-pose and eval --model on an export of the example: the loss falls, a checkpoint
+resumes to the same next loss, the written CSV scores as eval --results scores it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sgpose_cli.pose.config import pose_preset
+from sgpose_cli.pose.train import PoseTraining
+
+
+def _cfg(**kw):
+    return replace(pose_preset("tiny"), bg_prob=0.0, colour_prob=0.0, **kw)
+
+
+def test_tiny_training_lowers_the_loss(example_export, tmp_path):
+    tr = PoseTraining(example_export / "bop/example", tmp_path / "p", _cfg(iterations=40,
+                                                                           lr=3e-3), [1, 2])
+    assert len(tr.syn) > 10 and len(tr.real) > 0
+    tr.train()
+    first = np.mean([r["loss"] for r in tr.log[:5]])
+    last = np.mean([r["loss"] for r in tr.log[-5:]])
+    assert last < 0.7 * first, (first, last)
+    assert tr.val_log and "val_add01" in tr.val_log[-1]
+
+
+def test_checkpoint_resumes_to_the_same_next_loss(example_export, tmp_path):
+    cfg = _cfg(iterations=12, checkpoint_every=5)
+    ref = PoseTraining(example_export / "bop/example", tmp_path / "a", cfg, [1, 2])
+    ref.train()
+
+    class Stop(Exception):
+        pass
+
+    def stop(rec):
+        if rec["it"] == 11:
+            raise Stop
+    t1 = PoseTraining(example_export / "bop/example", tmp_path / "b", cfg, [1, 2])
+    with pytest.raises(Stop):
+        t1.train(stop)
+    t2 = PoseTraining(example_export / "bop/example", tmp_path / "b", cfg, [1, 2])
+    assert t2.resumed_at == 10
+    t2.train()
+    assert [r["loss"] for r in t2.log] == [r["loss"] for r in ref.log]
+
+
+def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_root,
+                                               tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(example_export, ws, ignore=shutil.ignore_patterns("pose"))
+    res = run_cli("-w", ws, "train-pose", "--dataset", ws / "bop/example", "--preset", "tiny",
+                  "--iterations", "4")
+    assert res.code == 0, res.err
+    assert (ws / "pose/example/train_curve.png").is_file()
+    ev = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                 "--oracle-boxes", "--json")
+    assert ev.code == 0, ev.err
+    doc = ev.json()
+    assert doc["boxes"].startswith("oracle") and doc["excluded_reconstruction_views"] > 0
+    assert doc["instances"] > 0 and doc["ms_per_instance"] > 0
+    again = run_cli("-w", ws, "eval", "--dataset", example_root, "--results", doc["results"],
+                    "--targets", doc["targets"], "--out", tmp_path / "e2", "--json")
+    assert again.code == 0, again.err
+    assert again.json()["summary"] == doc["summary"]
+    csv_rows = len(open(doc["results"]).read().strip().splitlines()) - 1
+    assert csv_rows == doc["instances"]
+    targets = json.loads(open(doc["targets"]).read())
+    views = json.loads((ws / "views/obj_000001/views.json").read_text())
+    used = {r["im_id"] for r in views["selected"]}
+    assert not any(t["obj_id"] == 1 and t["im_id"] in used for t in targets)
+    for solver in ("ransac",):
+        r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                    "--oracle-boxes", "--solver", solver, "--out", tmp_path / "e3", "--json")
+        assert r.code == 0, r.err
+
+
+def test_train_pose_bad_inputs(run_cli, example_export, tmp_path):
+    ws = tmp_path / "ws"
+    (tmp_path / "empty").mkdir()
+    res = run_cli("-w", ws, "train-pose", "--dataset", tmp_path / "empty", "--preset", "tiny")
+    assert res.code == 3 and "models_info.json" in res.err
+    ds = tmp_path / "ds"
+    shutil.copytree(example_export / "bop/example", ds, ignore=shutil.ignore_patterns(
+        "xyz_crop"))
+    res = run_cli("-w", ws, "train-pose", "--dataset", ds, "--preset", "tiny")
+    assert res.code == 3 and "xyz_crop" in res.err
+    res = run_cli("-w", ws, "train-pose", "--dataset", ds, "--preset", "tiny", "--obj", "7")
+    assert res.code == 3 and "object 7 is not in the dataset" in res.err
+    res = run_cli("-w", ws, "eval", "--dataset", ds, "--model", tmp_path / "nope",
+                  "--oracle-boxes")
+    assert res.code == 3 and "model.pt" in res.err
