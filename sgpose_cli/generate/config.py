@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from sgpose_cli.steps.config import rule_problems
+
 LAYOUTS = ("tabletop", "sphere", "split")
 
 
@@ -46,5 +48,4 @@ class GenerateConfig:
                  ("light_jitter", 0 <= self.light_jitter < 1, "in [0, 1)"),
                  ("noise_sigma", self.noise_sigma >= 0, ">= 0"),
                  ("depth_scale", self.depth_scale > 0, "> 0")]
-        return [(k, f"must be {want}, got {getattr(self, k)!r}") for k, ok, want in rules
-                if not ok]
+        return rule_problems(self, rules)

@@ -44,8 +44,8 @@ class SceneSpec:
     height: int
     instances: list[tuple[int, np.ndarray, np.ndarray]]       # (obj_id, R, t m)
     distractors: list[tuple[ObjectGaussian, np.ndarray, np.ndarray]] = field(default_factory=list)
-    R_w2c: np.ndarray = field(default_factory=lambda: np.eye(3))
-    t_w2c: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    R_w2c: np.ndarray | None = None       # world-to-camera (m), when the layout has a world
+    t_w2c: np.ndarray | None = None
 
 
 def _arc(az: np.ndarray) -> tuple[float, float]:

@@ -27,8 +27,8 @@ def xyz_crop(xyz: np.ndarray, mask: np.ndarray) -> dict:
 
 
 def write_frame(chunk: Path, xyz_dir: Path, im_id: int, frame: Frame, K: np.ndarray,
-                R_w2c: np.ndarray, t_w2c: np.ndarray, image_format: str, jpg_quality: int,
-                depth_scale: float, tables: dict) -> None:
+                R_w2c: np.ndarray | None, t_w2c: np.ndarray | None, image_format: str,
+                jpg_quality: int, depth_scale: float, tables: dict) -> None:
     """Write one image's files and add its entries to `tables` (gt, camera, info)."""
     io.write_image(chunk / "rgb" / f"{im_id:06d}.{image_format}", frame.rgb, jpg_quality)
     d = np.clip(np.round(frame.depth * 1000.0 / depth_scale), 0, 65535).astype(np.uint16)
@@ -42,8 +42,10 @@ def write_frame(chunk: Path, xyz_dir: Path, im_id: int, frame: Frame, K: np.ndar
         gts.append({"obj_id": ins.obj_id, "cam_R_m2c": ins.R, "cam_t_m2c": ins.t * 1000.0})
         infos.append(ins.info)
     tables["gt"][im_id] = gts
-    tables["camera"][im_id] = {"cam_K": K, "depth_scale": depth_scale, "cam_R_w2c": R_w2c,
-                               "cam_t_w2c": t_w2c * 1000.0}
+    cam = {"cam_K": K, "depth_scale": depth_scale}
+    if R_w2c is not None:          # the world is the table (tabletop) or the object (sphere)
+        cam.update({"cam_R_w2c": R_w2c, "cam_t_w2c": np.asarray(t_w2c) * 1000.0})
+    tables["camera"][im_id] = cam
     tables["info"][im_id] = infos
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sgpose_cli.steps.config import with_values
+from sgpose_cli.steps.config import rule_problems, with_values
 
 
 @dataclass
@@ -68,7 +68,7 @@ class PoseConfig:
                  ("val_frac", 0 <= self.val_frac < 1, "in [0, 1)"),
                  ("checkpoint_every", self.checkpoint_every >= 1, "at least 1"),
                  ("val_every", self.val_every >= 1, "at least 1")]
-        return [(k, f"must be {w}, got {getattr(self, k)!r}") for k, ok, w in rules if not ok]
+        return rule_problems(self, rules)
 
 
 PRESETS: dict[str, dict] = {

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from sgpose_cli.steps.config import flat_values, with_values
+from sgpose_cli.steps.config import rule_problems, with_values
 
 FULL = 30000.0  # the paper's / 2DGS's schedule length, to express milestones as fractions
 
@@ -285,13 +285,7 @@ def _range_problems(c: ReconConfig) -> list[tuple[str, str]]:
         ("prune_mode", pr.prune_mode in ("peak", "front"), "peak or front"),
         ("hidden_weight_px", pr.hidden_weight_px >= 0, ">= 0 px"),
     ]
-    out, seen = [], set()
-    for key, ok, want in rules:
-        if not ok and key not in seen:
-            seen.add(key)
-            val = flat_values(c)[key]
-            out.append((key, f"must be {want}, got {val!r}"))
-    return out
+    return rule_problems(c, rules)
 
 
 # The presets as overrides of the defaults (leaf keys). The cpu preset departs from 2DGS where

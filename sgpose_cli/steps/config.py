@@ -171,6 +171,18 @@ def resolve(step: str, defaults: Any, cli_values: dict[str, Any], workspace: Pat
     return resolve_with_origins(step, defaults, cli_values, workspace)[0]
 
 
+def rule_problems(cfg: Any, rules: list[tuple[str, bool, str]]) -> list[tuple[str, str]]:
+    """(key, "must be WANT, got VALUE") for each (key, ok, want) rule that fails, each key
+    once (a config's `problems()` lists its rules this way)."""
+    values = flat_values(cfg)
+    out, seen = [], set()
+    for key, ok, want in rules:
+        if not ok and key not in seen:
+            seen.add(key)
+            out.append((key, f"must be {want}, got {values[key]!r}"))
+    return out
+
+
 def _finite_problems(cfg: Any) -> list[tuple[str, str]]:
     """Every float leaf (and float in a list) must be finite."""
     out = []

@@ -1,0 +1,119 @@
+"""The whole CAD-free protocol on real LM-O, with the CAD upper baseline in the same run.
+
+Per object: 10 views (`select-views --min-visib 0.9`), `reconstruct --preset cpu`,
+`render-occluded` + `export-bop --include-real`, `train-pose`, `eval --model --oracle-boxes` on
+the remaining real images. The baseline repeats generation, training and evaluation from surfel
+models sampled on the GT meshes (`metrics/cad_surfels.py`) with the same views, seeds and
+settings. Prints per object and mean ADD(S)-0.1d, Proj@5px, MSSD, MSPD for both sources, the
+inference time per instance and the time of every stage. Every stage is a resumable sgpose step,
+so an interrupted run continues where it stopped.
+Run: .venv/bin/python benchmarks/bench_pose.py --workspace /tmp/bench_pose [--n 2000]
+     [--preset lite] [--iterations N]      (--quick: the example dataset, tiny preset)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from _common import LMO, REPO
+
+OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
+
+
+def sg(ws: Path, *args: str) -> dict:
+    """Run one sgpose step with --json; returns its document and wall seconds."""
+    t0 = time.time()
+    p = subprocess.run([sys.executable, "-m", "sgpose_cli.cli.main", "-q", "-w", str(ws), *args,
+                        "--json"], capture_output=True, text=True, cwd=REPO)
+    if p.returncode != 0:
+        raise SystemExit(f"sgpose {' '.join(args)} failed:\n{p.stderr}")
+    doc = json.loads(p.stdout.strip().splitlines()[-1])
+    doc["wall_s"] = time.time() - t0
+    return doc
+
+
+def cad_workspace(ws: Path, ids: list[int], models: Path) -> Path:
+    """A second workspace: the same views files, splats sampled from the GT meshes."""
+    sys.path.insert(0, str(REPO))
+    from sgpose_cli.metrics.cad_surfels import write_cad_splats
+    cad = ws / "cad"
+    for o in ids:
+        src = ws / "views" / f"obj_{o:06d}"
+        shutil.copytree(src, cad / "views" / src.name, dirs_exist_ok=True)
+        ply = cad / "splats" / f"obj_{o:06d}" / "point_cloud.ply"
+        if not ply.is_file():
+            write_cad_splats(models / f"obj_{o:06d}.ply", ply.parent)
+    return cad
+
+
+def pipeline(ws: Path, objs: str, dataset: Path, a, times: dict, label: str) -> dict:
+    """render-occluded -> export-bop -> train-pose -> eval --model; returns the eval doc."""
+    t = sg(ws, "render-occluded", "--obj", objs, "--n", str(a.n))
+    times[f"{label} render-occluded"] = t["wall_s"]
+    t = sg(ws, "export-bop", "--include-real")
+    times[f"{label} export-bop"] = t["wall_s"]
+    name = Path(t["outputs"]["dataset"]).name
+    extra = ["--iterations", str(a.iterations)] if a.iterations else []
+    t = sg(ws, "train-pose", "--dataset", str(ws / "bop" / name), "--preset", a.preset, *extra)
+    times[f"{label} train-pose"] = t["wall_s"]
+    t = sg(ws, "eval", "--dataset", str(dataset), "--model", str(ws / "pose" / name),
+           "--oracle-boxes", "--solver", a.solver)
+    times[f"{label} eval --model"] = t["wall_s"]
+    return t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workspace", type=Path, required=True)
+    ap.add_argument("--n", type=int, default=2000)
+    ap.add_argument("--preset", default="lite")
+    ap.add_argument("--iterations", type=int, default=None)
+    ap.add_argument("--solver", default="patch-pnp")
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args()
+    ws, times = a.workspace, {}
+    if a.quick:
+        objs, ids = {"mug": 1, "block": 2}, [1, 2]
+        sg(ws, "make-example", "--n", "30")
+        dataset, recon = ws / "example", ["--iterations", "600", "--resolution", "64"]
+        a.preset, a.n, a.iterations = "tiny", min(a.n, 24), a.iterations or 10
+    else:
+        if not LMO.is_dir():
+            print("skipped: ../shared/data/lmo is absent")
+            return
+        objs, ids, recon = OBJS, list(OBJS.values()), ["--preset", "cpu"]
+        dataset = ws / "lmo"
+        if not (dataset / "test/000002/mask_visib").is_dir():
+            sg(ws, "masks", "--dataset", str(LMO), "--out", str(dataset))
+    names = ",".join(objs)
+    sg(ws, "select-views", "--dataset", str(dataset), "--obj", names, "--n", "10",
+       "--min-visib", "0.9" if not a.quick else "0.6")
+    times["reconstruct (all objects)"] = sg(ws, "reconstruct", "--obj", names, *recon)["wall_s"]
+    gs = pipeline(ws, names, dataset, a, times, "gaussian")
+    cad = cad_workspace(ws, ids, dataset / "models")
+    cd = pipeline(cad, names, dataset, a, times, "cad")
+    keys = ["add_s_0.1d", "proj_5px", "mssd", "mspd"]
+    print(f"LM-O real test images, oracle boxes, {a.preset} preset, {a.solver}; "
+          f"{gs['instances']} instances (reconstruction views excluded: "
+          f"{gs['excluded_reconstruction_views']})")
+    print(f"{'object':<10}" + "".join(f"{'G ' + k:>14}{'CAD ' + k:>16}" for k in keys))
+    for name, o in objs.items():
+        g, c = gs["per_object"].get(str(o), {}), cd["per_object"].get(str(o), {})
+        print(f"{name:<10}" + "".join(f"{g.get(k, float('nan')):>14.3f}"
+                                      f"{c.get(k, float('nan')):>16.3f}" for k in keys))
+    gm, cm = gs["summary"]["mean_over_objects"], cd["summary"]["mean_over_objects"]
+    print(f"{'mean':<10}" + "".join(f"{gm[k]:>14.3f}{cm[k]:>16.3f}" for k in keys))
+    print(f"inference: {gs['ms_per_instance']} ms per instance (Gaussian), "
+          f"{cd['ms_per_instance']} (CAD)")
+    for k, v in times.items():
+        print(f"  {k:<32}{v / 60:>8.1f} min")
+
+
+if __name__ == "__main__":
+    main()
