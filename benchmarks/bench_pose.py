@@ -99,7 +99,7 @@ def main() -> None:
     cad = cad_workspace(ws, ids, dataset / "models")
     cd = pipeline(cad, names, dataset, a, times, "cad")
     keys = ["add_s_0.1d", "proj_5px", "mssd", "mspd"]
-    print(f"LM-O real test images, oracle boxes, {a.preset} preset, {a.solver}; "
+    print(f"{dataset.name} real test images, oracle boxes, {a.preset} preset, {a.solver}; "
           f"{gs['instances']} instances (reconstruction views excluded: "
           f"{gs['excluded_reconstruction_views']})")
     print(f"{'object':<10}" + "".join(f"{'G ' + k:>14}{'CAD ' + k:>16}" for k in keys))
