@@ -56,9 +56,10 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
-EVENT_COLOURS = {"warp": ("r", "synthetic views warped"),
-                 "floater_prune": ("g", "floater pruning"),
-                 "interior_prune": ("m", "interior pruning")}   # the other events unmarked
+# (colour, line style, label); styles differ so that passes on the same iteration stay visible
+EVENT_COLOURS = {"warp": ("r", ":", "synthetic views warped"),
+                 "floater_prune": ("g", "-", "floater pruning"),
+                 "interior_prune": ("m", "--", "interior pruning")}   # other events unmarked
 
 
 def train_curve(log: list[dict], events: list[dict], path: Path) -> None:
@@ -98,12 +99,14 @@ def train_curve_figure(log: list[dict], events: list[dict]):
         if e["event"] in EVENT_COLOURS:
             used.add(e["event"])
             for a in ax:
-                a.axvline(e["it"], color=EVENT_COLOURS[e["event"]][0], lw=0.7, alpha=0.7)
+                c, ls, _ = EVENT_COLOURS[e["event"]]
+                a.axvline(e["it"], color=c, ls=ls, lw=1.2, alpha=0.8)
     for a in ax:
         a.set_xlabel("iteration")
     if used:
-        ax[2].legend([Line2D([0], [0], color=EVENT_COLOURS[k][0], lw=1) for k in sorted(used)],
-                     [EVENT_COLOURS[k][1] for k in sorted(used)], fontsize=8)
+        ax[2].legend([Line2D([0], [0], color=EVENT_COLOURS[k][0], ls=EVENT_COLOURS[k][1], lw=1.2)
+                      for k in sorted(used)], [EVENT_COLOURS[k][2] for k in sorted(used)],
+                     fontsize=8)
     fig.tight_layout()
     return fig
 
