@@ -23,12 +23,12 @@ import numpy as np
 import torch
 from _common import REPO, peak_rss_mib
 
-from sgpose_cli.generate import backgrounds, layout
+from sgpose_cli.generate import backgrounds
 from sgpose_cli.generate.compose import render_frame
+from sgpose_cli.generate.config import GenerateConfig
 from sgpose_cli.generate.objects import load_object
 from sgpose_cli.generate.writer import write_frame, write_tables
-from sgpose_cli.pipeline.render_occluded import views_camera
-from sgpose_cli.views.views_file import load_views, views_path
+from sgpose_cli.pipeline.render_occluded import SceneSource
 
 
 def sg(ws: Path, *args: str) -> None:
@@ -47,15 +47,14 @@ def example_workspace() -> tuple[Path, list[int], Path]:
 
 
 def scenes(ws: Path, ids: list[int], n: int, distractors: int):
-    objs = [load_object(ws, o) for o in ids]
-    docs = [load_views(views_path(ws, o)) for o in ids]
-    vr = layout.merged([layout.view_range(d) for d in docs])
-    K, w, h = views_camera(docs[0])
+    """The objects and n tabletop SceneSpecs (with their rng) as render-occluded makes them."""
+    objects = {o: load_object(ws, o) for o in ids}
+    source = SceneSource(ws, GenerateConfig(n=n, distractors=distractors), objects, None)
     out = []
     for i in range(n):
         rng = np.random.default_rng([0, i])
-        out.append((layout.tabletop(objs, vr, K, w, h, rng, distractors), rng))
-    return {o.obj_id: o for o in objs}, out
+        out.append((source(i, rng), rng))
+    return objects, out
 
 
 def run_fast(objects, specs, out: Path) -> dict:

@@ -38,17 +38,21 @@ def crop_box(mask: np.ndarray, margin: float = 0.15, min_side: int = 32
     return slice(y0, int(min(h, cy + side / 2 + 1))), slice(x0, int(min(w, cx + side / 2 + 1)))
 
 
-def save_grid(path: Path, rows: list[list[Panel]], titles: list[str],
-              colorbars: dict[int, str] | None = None, row_labels: list[str] | None = None,
-              tile_in: float = 2.2, dpi: int = 100) -> None:
-    """Write the panels as a grid (rows x len(titles)); colorbars: column -> label (unit)."""
+def save_figure(fig, path: Path, dpi: int = 90) -> None:
+    """Write a matplotlib figure as a PNG atomically and close it."""
     import matplotlib.pyplot as plt
 
-    fig = grid_figure(rows, titles, colorbars, row_labels, tile_in)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def save_grid(path: Path, rows: list[list[Panel]], titles: list[str],
+              colorbars: dict[int, str] | None = None, row_labels: list[str] | None = None,
+              tile_in: float = 2.2, dpi: int = 100) -> None:
+    """Write the panels as a grid (rows x len(titles)); colorbars: column -> label (unit)."""
+    save_figure(grid_figure(rows, titles, colorbars, row_labels, tile_in), path, dpi)
 
 
 def grid_figure(rows: list[list[Panel]], titles: list[str],

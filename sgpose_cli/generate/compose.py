@@ -27,7 +27,7 @@ import torch
 from sgpose_cli.bop.gt_info import gt_info_entry
 from sgpose_cli.generate.layout import SceneSpec
 from sgpose_cli.generate.objects import ObjectGaussian
-from sgpose_cli.geometry.camera import bbox_from_mask
+from sgpose_cli.geometry.camera import backproject_pixels, bbox_from_mask
 from sgpose_cli.geometry.rotations import matrix_to_quat_wxyz, quat_multiply
 from sgpose_cli.splat.instances import render_instances
 
@@ -60,7 +60,7 @@ class Frame:
     n_pairs: int = 0
 
 
-def _camera_surfels(obj: ObjectGaussian, R: np.ndarray, t: np.ndarray,
+def camera_surfels(obj: ObjectGaussian, R: np.ndarray, t: np.ndarray,
                     gain: np.ndarray | None) -> list[np.ndarray]:
     """means, quats, scales, opacities, colours of an object at pose (R, t) in the camera."""
     q = quat_multiply(matrix_to_quat_wxyz(R), obj.quats)
@@ -102,10 +102,8 @@ def backproject(depth: np.ndarray, mask: np.ndarray, K: np.ndarray, R: np.ndarra
                 t: np.ndarray) -> np.ndarray:
     """(H,W,3) model-frame points of the masked pixels' z-depth (m), zero elsewhere."""
     ys, xs = np.nonzero(mask)
-    z = depth[ys, xs]
-    X = np.stack([(xs - K[0, 2]) / K[0, 0] * z, (ys - K[1, 2]) / K[1, 1] * z, z], 1)
     out = np.zeros(mask.shape + (3,), np.float32)
-    out[ys, xs] = (X - t) @ R
+    out[ys, xs] = backproject_pixels(xs, ys, depth[ys, xs], K, R, t)
     return out
 
 
@@ -116,9 +114,9 @@ def render_frame(spec: SceneSpec, objects: dict[int, ObjectGaussian], rng: np.ra
     t0 = time.perf_counter()
     w, h, K = spec.width, spec.height, np.asarray(spec.K, float)
     n_ann = len(spec.instances)
-    parts = [_camera_surfels(objects[o], R, t, _gain(rng, light_jitter) if light_jitter else None)
+    parts = [camera_surfels(objects[o], R, t, _gain(rng, light_jitter) if light_jitter else None)
              for o, R, t in spec.instances]
-    parts += [_camera_surfels(d, R, t, None) for d, R, t in spec.distractors]
+    parts += [camera_surfels(d, R, t, None) for d, R, t in spec.distractors]
     inst = np.concatenate([np.full(len(p[0]), min(i, n_ann), np.int32)
                            for i, p in enumerate(parts)])
     n_ch = n_ann + (1 if spec.distractors else 0)

@@ -25,6 +25,7 @@ from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.generate.coco import scene_coco
 from sgpose_cli.generate.objects import ObjectGaussian
 from sgpose_cli.geometry.camera import bbox_from_mask
+from sgpose_cli.splat.sh import C0 as SH_C0
 from sgpose_cli.steps.atomic import atomic_write_bytes, atomic_write_text
 
 
@@ -53,7 +54,7 @@ def write_point_cloud(path: Path, obj: ObjectGaussian) -> np.ndarray:
     from sgpose_cli.splat.ply import SplatModel
     nrm = SplatModel(obj.means[keep], obj.quats[keep], obj.scales[keep], obj.opacities[keep],
                      obj.sh[keep]).normals()
-    rgb = np.clip((0.28209479177387814 * obj.sh[keep, 0] + 0.5) * 255, 0, 255).astype(np.uint8)
+    rgb = np.clip((SH_C0 * obj.sh[keep, 0] + 0.5) * 255, 0, 255).astype(np.uint8)
     dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"),
                    ("nz", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
     arr = np.zeros(len(pts), dt)

@@ -12,10 +12,10 @@ import torch
 
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.geometry.rotations import quats_facing
 from sgpose_cli.splat.ply import SplatModel, read_splat_ply
 from sgpose_cli.splat.sh import eval_sh, rgb_to_sh0
-
-UNIT_TO_M = {"m": 1.0, "mm": 1e-3}
+from sgpose_cli.splat.view import UNIT_PER_M
 
 
 @dataclass
@@ -65,7 +65,7 @@ class ObjectGaussian:
 
 def from_splat(obj_id: int, m: SplatModel, path: Path | None = None) -> ObjectGaussian:
     """An ObjectGaussian of a splat model in any units."""
-    s = UNIT_TO_M[m.units]
+    s = 1.0 / UNIT_PER_M[m.units]
     return ObjectGaussian(obj_id, m.means * s, m.quats, m.scales * s, m.opacities, m.sh, path)
 
 
@@ -102,21 +102,9 @@ def distractor(rng: np.random.Generator, size: float, n: int = 600) -> ObjectGau
     else:                                           # sphere
         nrm = u / np.linalg.norm(u, axis=1, keepdims=True)
         pts = nrm * rng.uniform(0.25, 0.5) * size
-    quats = _quats_facing(nrm)
+    quats = quats_facing(nrm)
     area = 4.0 * (size / 2) ** 2 * 6 / n
     sigma = np.full((n, 2), 0.6 * np.sqrt(area))
     rgb = np.clip(rng.uniform(0.1, 0.9, 3) + rng.normal(0, 0.04, (n, 3)), 0, 1)
     sh = rgb_to_sh0(torch.as_tensor(rgb)).numpy()[:, None]
     return ObjectGaussian(-1, pts, quats, sigma, np.full(n, 0.95), sh)
-
-
-def _quats_facing(normals: np.ndarray) -> np.ndarray:
-    """(N,4) wxyz rotations whose third column is each normal (a surfel lying on the surface)."""
-    z = np.array([0.0, 0.0, 1.0])
-    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    axis = np.cross(z, n)
-    s = np.linalg.norm(axis, axis=1)
-    c = n @ z
-    ang = np.arctan2(s, c)
-    axis = np.where(s[:, None] > 1e-9, axis / np.maximum(s, 1e-12)[:, None], [1.0, 0.0, 0.0])
-    return np.concatenate([np.cos(ang / 2)[:, None], np.sin(ang / 2)[:, None] * axis], 1)

@@ -16,7 +16,7 @@ import torch
 
 from sgpose_cli.bop import io
 from sgpose_cli.bop.gt_info import gt_info_entry
-from sgpose_cli.generate.compose import MASK_ALPHA, _camera_surfels, backproject
+from sgpose_cli.generate.compose import MASK_ALPHA, backproject, camera_surfels
 from sgpose_cli.generate.objects import ObjectGaussian
 from sgpose_cli.generate.writer import xyz_crop
 from sgpose_cli.splat.instances import render_instances
@@ -41,7 +41,7 @@ def real_images(docs: list[dict]) -> tuple[dict[tuple[int, int], Path], int]:
 def own_xyz(obj: ObjectGaussian, R: np.ndarray, t: np.ndarray, K: np.ndarray, w: int, h: int,
             mask: np.ndarray) -> np.ndarray:
     """(H,W,3) model-frame points (m) of the object Gaussian alone at pose (R, t m), in mask."""
-    part = _camera_surfels(obj, R, t, None)
+    part = camera_surfels(obj, R, t, None)
     cat = [torch.as_tensor(p, dtype=torch.float32) for p in part]
     out = render_instances(*cat, np.zeros(len(part[0]), np.int32), 1,
                            torch.as_tensor(K, dtype=torch.float32), w, h)

@@ -118,3 +118,15 @@ def camera_looking_at(centre: np.ndarray, target: np.ndarray, up: np.ndarray,
     c, s = np.cos(roll_rad), np.sin(roll_rad)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
     return R, -R @ np.asarray(centre, float)
+
+
+def quats_facing(normals: np.ndarray) -> np.ndarray:
+    """(N,4) wxyz rotations whose third column is each normal (a surfel lying on the surface)."""
+    z = np.array([0.0, 0.0, 1.0])
+    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    axis = np.cross(z, n)
+    s = np.linalg.norm(axis, axis=1)
+    c = n @ z
+    ang = np.arctan2(s, c)
+    axis = np.where(s[:, None] > 1e-9, axis / np.maximum(s, 1e-12)[:, None], [1.0, 0.0, 0.0])
+    return np.concatenate([np.cos(ang / 2)[:, None], np.sin(ang / 2)[:, None] * axis], 1)

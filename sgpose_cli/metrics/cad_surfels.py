@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from sgpose_cli.bop import io
+from sgpose_cli.geometry.rotations import quats_facing
 from sgpose_cli.splat.ply import SplatModel, write_splat_ply
 from sgpose_cli.splat.sh import C0
 
@@ -17,8 +18,6 @@ from sgpose_cli.splat.sh import C0
 def mesh_surfels(model: io.Model, n: int = 20000, seed: int = 0) -> SplatModel:
     """n surfels on the mesh surface (area-weighted), lying in their face's plane, sigma from
     the sampling density, opaque, coloured by the interpolated vertex colours (mm)."""
-    from sgpose_cli.generate.objects import _quats_facing
-
     rng = np.random.default_rng(seed)
     v, f = model.pts, model.faces
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
@@ -36,7 +35,7 @@ def mesh_surfels(model: io.Model, n: int = 20000, seed: int = 0) -> SplatModel:
         col = np.full((n, 3), 0.6)
     sigma = 0.7 * np.sqrt(area.sum() / n)
     sh = ((col - 0.5) / C0)[:, None]
-    return SplatModel(pts, _quats_facing(nrm), np.full((n, 2), sigma), np.full(n, 0.98), sh,
+    return SplatModel(pts, quats_facing(nrm), np.full((n, 2), sigma), np.full(n, 0.98), sh,
                       units="mm")
 
 

@@ -228,11 +228,8 @@ def plot_curves(res: dict[str, Any], out: Path, names: dict[int, str]) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    from sgpose_cli.steps.atomic import atomic_write_bytes
-    atomic_write_bytes(out, buf.getvalue())
+    from sgpose_cli.figures import save_figure
+    save_figure(fig, out)
 
 
 def write_reports(res: dict[str, Any], out_dir: Path, names: dict[int, str]) -> dict[str, str]:

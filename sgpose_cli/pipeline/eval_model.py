@@ -145,15 +145,19 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
     ds = io.BopDataset(dataset)
     dets = load_detections(detections) if detections is not None else None
     tpath = ds.targets_path()
+    wanted: dict[tuple[int, int], set[int]] | None = None      # (scene, im) -> target objects
+    if tpath.is_file():
+        wanted = {}
+        for t in io.load_targets(tpath):
+            wanted.setdefault((t["scene_id"], t["im_id"]), set()).add(t["obj_id"])
     used = used_views(ctx.workspace, model.classes)
     ests, overlays, times, skipped = [], [], [], 0
     targets = []
     for sc in ds.scene_ids(split):
         scene = load_scene(ds, split, sc, need_info=True)
-        all_t = io.load_targets(tpath) if tpath.is_file() else None
         for im, insts in sorted(scene.gt.items()):
-            want = {g["obj_id"] for g in insts} if all_t is None else \
-                {t["obj_id"] for t in all_t if t["scene_id"] == sc and t["im_id"] == im}
+            want = {g["obj_id"] for g in insts} if wanted is None else \
+                wanted.get((sc, im), set())
             want = {o for o in want if o in model.classes}
             skipped += sum((sc, im, o) in used for o in want)
             want = {o for o in want if (sc, im, o) not in used}

@@ -70,12 +70,14 @@ def object_ids(workspace: Path, objs: list[str]) -> list[int]:
     """Ids of the requested objects from the names the workspace's views files' datasets
     define; a name no views file defines says which command writes one."""
     names = workspace_obj_names(workspace)
-    if not names and any(not str(o).strip().lower().replace("obj_", "").isdigit()
-                         for o in objs):
+    try:
+        return resolve_objs(objs, names)
+    except UsageError:
+        if names:
+            raise
         raise UsageError(f"no views file in {Path(workspace) / 'views'} defines object names: "
                          f"run `sgpose select-views --dataset DIR --obj {objs[0]}` first, or "
-                         "give an id such as 1 or obj_000001")
-    return resolve_objs(objs, names)
+                         "give an id such as 1 or obj_000001") from None
 
 
 def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any],

@@ -12,7 +12,8 @@ from sgpose_cli.bop.dataset import dataset_obj_names
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
 from sgpose_cli.pose.config import PoseConfig, pose_preset
-from sgpose_cli.steps.atomic import atomic_write_bytes, atomic_write_text
+from sgpose_cli.figures import save_figure
+from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.steps.config import resolve_checked, save_run_config, to_toml
 from sgpose_cli.steps.engine import Unit
 
@@ -35,8 +36,6 @@ def dataset_classes(root: Path, objs: list[str]) -> list[int]:
 
 def curve_png(path: Path, log: list[dict], val: list[dict]) -> None:
     """Loss terms and the validation ADD-0.1d against iterations."""
-    import io as _io
-
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -55,10 +54,7 @@ def curve_png(path: Path, log: list[dict], val: list[dict]) -> None:
     ax[1].set_ylabel("ADD-0.1d, held-back synthetic")
     ax[1].set_ylim(0, 1)
     fig.tight_layout()
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path)
 
 
 def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values: dict,

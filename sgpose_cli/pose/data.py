@@ -5,6 +5,7 @@ xyz_crop/, models/ made from the reconstructions)."""
 
 from __future__ import annotations
 
+import functools
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,10 +112,14 @@ def index_instances(root: Path, splits: list[str], obj_ids: list[int] | None = N
     return out
 
 
+@functools.lru_cache(maxsize=4)
 def coord2d(w: int, h: int) -> np.ndarray:
-    """(H,W,2) u / W, v / H at integer pixels (GDRNPP `get_2d_coord_np`)."""
+    """(H,W,2) u / W, v / H at integer pixels (GDRNPP `get_2d_coord_np`); cached per image
+    size (read-only: ROIs are cropped from it)."""
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-    return np.stack([xs / w, ys / h], -1)
+    out = np.stack([xs / w, ys / h], -1)
+    out.setflags(write=False)
+    return out
 
 
 def colour_augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -3,7 +3,6 @@ view sheet (PNG)."""
 
 from __future__ import annotations
 
-import io as _io
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +13,6 @@ from sgpose_cli.recon import losses
 from sgpose_cli.recon.data import View
 from sgpose_cli.recon.model import Surfels
 from sgpose_cli.recon.render import render
-from sgpose_cli.steps.atomic import atomic_write_bytes
 
 
 @torch.no_grad()
@@ -50,12 +48,6 @@ def surface_points(model: Surfels, degree: int, views: list[View]) -> np.ndarray
     return np.concatenate(pts) if pts else np.zeros((0, 3))
 
 
-def _png(fig) -> bytes:
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    return buf.getvalue()
-
-
 # (colour, line style, label); styles differ so that passes on the same iteration stay visible
 EVENT_COLOURS = {"warp": ("r", ":", "synthetic views warped"),
                  "floater_prune": ("g", "-", "floater pruning"),
@@ -64,11 +56,9 @@ EVENT_COLOURS = {"warp": ("r", ":", "synthetic views warped"),
 
 def train_curve(log: list[dict], events: list[dict], path: Path) -> None:
     """Write train_curve_figure as a PNG."""
-    import matplotlib.pyplot as plt
+    from sgpose_cli.figures import save_figure
 
-    fig = train_curve_figure(log, events)
-    atomic_write_bytes(path, _png(fig))
-    plt.close(fig)
+    save_figure(train_curve_figure(log, events), path)
 
 
 def train_curve_figure(log: list[dict], events: list[dict]):

@@ -135,7 +135,8 @@ def resolve_with_origins(step: str, defaults: Any, cli_values: dict[str, Any], w
                          ) -> tuple[Any, dict[str, str]]:
     """The resolved config and, per leaf key set above the defaults, where it came from:
     'cli', 'env:NAME' or 'toml:step.key'."""
-    values = flat_values(defaults)
+    defaults_flat = flat_values(defaults)
+    values = dict(defaults_flat)
     origins: dict[str, str] = {}
     toml_path = Path(workspace) / "sgpose.toml"
     doc = load_workspace_toml(workspace)
@@ -153,7 +154,6 @@ def resolve_with_origins(step: str, defaults: Any, cli_values: dict[str, Any], w
                        if isinstance(like, tuple) and like else
                        tuple(v) if isinstance(like, tuple) else v)
         origins[key] = f"toml:{dotted}"
-    defaults_flat = flat_values(defaults)
     for key in values:
         name = env_name(step, key)
         if name in os.environ:
