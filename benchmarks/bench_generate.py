@@ -1,5 +1,5 @@
-"""Synthetic data generation: tabletop scenes per second end to end (render + masks + XYZ +
-encode + write), for the numba forward-only pass and the PyTorch reference path, with the GT
+"""Synthetic data generation: tabletop scenes per second end to end (layout, background, render,
+masks, XYZ, encode + write as render-occluded runs them), for the numba forward-only pass and the PyTorch reference path, with the GT
 mesh z-buffer renderer on the same scenes (joint + per-instance masks, what `sgpose masks`
 does) as a second baseline, all in one run.
 
@@ -27,7 +27,7 @@ from sgpose_cli.generate import backgrounds
 from sgpose_cli.generate.compose import render_frame
 from sgpose_cli.generate.config import GenerateConfig
 from sgpose_cli.generate.objects import load_object
-from sgpose_cli.generate.writer import write_frame, write_tables
+from sgpose_cli.generate.writer import overlapped, write_frame, write_tables
 from sgpose_cli.pipeline.render_occluded import SceneSource
 
 
@@ -46,34 +46,50 @@ def example_workspace() -> tuple[Path, list[int], Path]:
     return ws, [1, 2], ws / "example" / "models"
 
 
-def scenes(ws: Path, ids: list[int], n: int, distractors: int):
-    """The objects and n tabletop SceneSpecs (with their rng) as render-occluded makes them."""
+def scenes(ws: Path, ids: list[int], distractors: int):
+    """The objects and render-occluded's tabletop SceneSource over them."""
     objects = {o: load_object(ws, o) for o in ids}
-    source = SceneSource(ws, GenerateConfig(n=n, distractors=distractors), objects, None)
+    return objects, SceneSource(ws, GenerateConfig(distractors=distractors), objects, None)
+
+
+def specs_of(source: SceneSource, first: int, n: int) -> list:
+    """(SceneSpec, rng) of images first..first+n-1, as `run_fast` draws them."""
     out = []
-    for i in range(n):
+    for i in range(first, first + n):
         rng = np.random.default_rng([0, i])
         out.append((source(i, rng), rng))
-    return objects, out
+    return out
 
 
-def run_fast(objects, specs, out: Path) -> dict:
-    """End to end through the writer; returns per-stage seconds."""
-    st = {"render_s": 0.0, "masks_s": 0.0, "xyz_s": 0.0, "write_s": 0.0}
+def run_fast(objects, source: SceneSource, first: int, n: int, out: Path) -> dict:
+    """End to end as render-occluded runs it (layout, background, render, masks, XYZ, then
+    encode + write on the writer thread, overlapped); returns per-stage seconds."""
+    st = {"layout_s": 0.0, "background_s": 0.0, "render_s": 0.0, "masks_s": 0.0, "xyz_s": 0.0,
+          "write_s": 0.0}
     tables: dict = {"gt": {}, "camera": {}, "info": {}}
     surf, pairs = [], []
-    t0 = time.perf_counter()
-    for im, (spec, rng) in enumerate(specs):
-        bg = backgrounds.procedural(rng, spec.width, spec.height)
-        f = render_frame(spec, objects, rng, bg, 0.2)
+
+    def write(*args) -> None:
         tw = time.perf_counter()
-        write_frame(out, out / "xyz", im, f, spec.K, spec.R_w2c, spec.t_w2c, "jpg", 95, 0.1,
-                    tables)
+        write_frame(*args)
         st["write_s"] += time.perf_counter() - tw
-        for k in ("render_s", "masks_s", "xyz_s"):
-            st[k] += f.times[k]
-        surf.append(f.n_surfels)
-        pairs.append(f.n_pairs)
+    t0 = time.perf_counter()
+    with overlapped() as submit:
+        for im in range(first, first + n):
+            ta = time.perf_counter()
+            rng = np.random.default_rng([0, im])
+            spec = source(im, rng)
+            tb = time.perf_counter()
+            bg = backgrounds.procedural(rng, spec.width, spec.height)
+            st["layout_s"] += tb - ta
+            st["background_s"] += time.perf_counter() - tb
+            f = render_frame(spec, objects, rng, bg, 0.2)
+            submit(write, out, out / "xyz", im, f, spec.K, spec.R_w2c, spec.t_w2c, "jpg", 95,
+                   0.1, tables)
+            for k in ("render_s", "masks_s", "xyz_s"):
+                st[k] += f.times[k]
+            surf.append(f.n_surfels)
+            pairs.append(f.n_pairs)
     write_tables(out, tables)
     st["total_s"] = time.perf_counter() - t0
     st["surfels"], st["pairs"] = float(np.mean(surf)), float(np.mean(pairs))
@@ -128,21 +144,23 @@ def main() -> None:
         ws, ids, gt_models = example_workspace()
     else:
         ws, ids, gt_models = a.workspace, [int(x) for x in a.obj.split(",")], a.gt_models
-    objects, specs = scenes(ws, ids, a.scenes + 1, a.distractors)
+    objects, source = scenes(ws, ids, a.distractors)
     out = Path(tempfile.mkdtemp(prefix="bench_gen_out_"))
-    run_fast(objects, specs[:1], out / "warm")            # numba compile
-    fast = run_fast(objects, specs[1:], out / "run")
+    run_fast(objects, source, 0, 1, out / "warm")            # numba compile
     n = a.scenes
-    ref = run_reference(objects, specs[1:1 + a.reference_scenes])
-    mesh = run_meshes(gt_models, specs[1:]) if gt_models is not None else None
+    fast = run_fast(objects, source, 1, n, out / "run")
+    specs = specs_of(source, 1, n)
+    ref = run_reference(objects, specs[:a.reference_scenes])
+    mesh = run_meshes(gt_models, specs) if gt_models is not None else None
     w, h = specs[0][0].width, specs[0][0].height
     print(f"tabletop scenes of {len(ids)} objects + {a.distractors} distractor(s), {w}x{h}, "
           f"{n} scenes; surfels per scene {fast['surfels']:.0f}, pairs {fast['pairs']:.0f}")
     print(f"{'path':<34}{'scenes/s':>10}{'ms/scene':>10}")
     print(f"{'fast, end to end (render..write)':<34}{n / fast['total_s']:>10.2f}"
           f"{1000 * fast['total_s'] / n:>10.1f}")
-    for k in ("render_s", "masks_s", "xyz_s", "write_s"):
-        print(f"{'  ' + k[:-2] + ' (ms)':<34}{'':>10}{1000 * fast[k] / n:>10.1f}")
+    for k in ("layout_s", "background_s", "render_s", "masks_s", "xyz_s", "write_s"):
+        label = k[:-2] + (" (writer thread)" if k == "write_s" else "")
+        print(f"{'  ' + label + ' (ms)':<34}{'':>10}{1000 * fast[k] / n:>10.1f}")
     print(f"{'PyTorch reference, render only':<34}{1 / ref:>10.2f}{1000 * ref:>10.1f}"
           f"   x{ref / (fast['render_s'] / n):.1f} slower than the fast render")
     if mesh is not None:

@@ -8,7 +8,8 @@ settings. Prints per object and mean ADD(S)-0.1d, Proj@5px, MSSD, MSPD for both 
 inference time per instance and the time of every stage. Every stage is a resumable sgpose step,
 so an interrupted run continues where it stopped.
 Run: .venv/bin/python benchmarks/bench_pose.py --workspace /tmp/bench_pose [--n 2000]
-     [--preset lite] [--iterations N]      (--quick: the example dataset, tiny preset)
+     [--preset lite] [--iterations N] [--solver patch-pnp,ransac]
+     (--quick: the example dataset, tiny preset)
 """
 
 from __future__ import annotations
@@ -53,19 +54,41 @@ def cad_workspace(ws: Path, ids: list[int], models: Path) -> Path:
 
 
 def pipeline(ws: Path, objs: str, dataset: Path, a, times: dict, label: str) -> dict:
-    """render-occluded -> export-bop -> train-pose -> eval --model; returns the eval doc."""
+    """render-occluded -> export-bop -> train-pose -> eval --model with each solver; returns
+    the eval docs by solver. The symmetries are the user's knowledge of the objects (here the
+    dataset's models_info.json, of which export-bop reads only the symmetry keys)."""
+    symmetries = dataset / "models" / "models_info.json"
     t = sg(ws, "render-occluded", "--obj", objs, "--n", str(a.n))
     times[f"{label} render-occluded"] = t["wall_s"]
-    t = sg(ws, "export-bop", "--include-real")
+    t = sg(ws, "export-bop", "--include-real", "--symmetries", str(symmetries))
     times[f"{label} export-bop"] = t["wall_s"]
     name = Path(t["outputs"]["dataset"]).name
     extra = ["--iterations", str(a.iterations)] if a.iterations else []
     t = sg(ws, "train-pose", "--dataset", str(ws / "bop" / name), "--preset", a.preset, *extra)
     times[f"{label} train-pose"] = t["wall_s"]
-    t = sg(ws, "eval", "--dataset", str(dataset), "--model", str(ws / "pose" / name),
-           "--oracle-boxes", "--solver", a.solver)
-    times[f"{label} eval --model"] = t["wall_s"]
-    return t
+    docs = {}
+    for solver in a.solver.split(","):
+        t = sg(ws, "eval", "--dataset", str(dataset), "--model", str(ws / "pose" / name),
+               "--oracle-boxes", "--solver", solver)
+        times[f"{label} eval --model ({solver})"] = t["wall_s"]
+        docs[solver] = t
+    return docs
+
+
+def table(objs: dict, dataset: Path, a, solver: str, gs: dict, cd: dict, keys: list) -> None:
+    """One solver's per-object table, Gaussian (G) beside CAD."""
+    print(f"\n{dataset.name} real test images, oracle boxes, {a.preset} preset, {solver}; "
+          f"{gs['instances']} instances (reconstruction views excluded: "
+          f"{gs['excluded_reconstruction_views']})")
+    print(f"{'object':<10}" + "".join(f"{'G ' + k:>14}{'CAD ' + k:>16}" for k in keys))
+    for name, o in objs.items():
+        g, c = gs["per_object"].get(str(o), {}), cd["per_object"].get(str(o), {})
+        print(f"{name:<10}" + "".join(f"{g.get(k, float('nan')):>14.3f}"
+                                      f"{c.get(k, float('nan')):>16.3f}" for k in keys))
+    gm, cm = gs["summary"]["mean_over_objects"], cd["summary"]["mean_over_objects"]
+    print(f"{'mean':<10}" + "".join(f"{gm[k]:>14.3f}{cm[k]:>16.3f}" for k in keys))
+    print(f"inference: {gs['ms_per_instance']} ms per instance (Gaussian), "
+          f"{cd['ms_per_instance']} (CAD)")
 
 
 def main() -> None:
@@ -74,7 +97,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--preset", default="lite")
     ap.add_argument("--iterations", type=int, default=None)
-    ap.add_argument("--solver", default="patch-pnp")
+    ap.add_argument("--solver", default="patch-pnp,ransac", help="comma-separated")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     ws, times = a.workspace, {}
@@ -99,18 +122,8 @@ def main() -> None:
     cad = cad_workspace(ws, ids, dataset / "models")
     cd = pipeline(cad, names, dataset, a, times, "cad")
     keys = ["add_s_0.1d", "proj_5px", "mssd", "mspd"]
-    print(f"{dataset.name} real test images, oracle boxes, {a.preset} preset, {a.solver}; "
-          f"{gs['instances']} instances (reconstruction views excluded: "
-          f"{gs['excluded_reconstruction_views']})")
-    print(f"{'object':<10}" + "".join(f"{'G ' + k:>14}{'CAD ' + k:>16}" for k in keys))
-    for name, o in objs.items():
-        g, c = gs["per_object"].get(str(o), {}), cd["per_object"].get(str(o), {})
-        print(f"{name:<10}" + "".join(f"{g.get(k, float('nan')):>14.3f}"
-                                      f"{c.get(k, float('nan')):>16.3f}" for k in keys))
-    gm, cm = gs["summary"]["mean_over_objects"], cd["summary"]["mean_over_objects"]
-    print(f"{'mean':<10}" + "".join(f"{gm[k]:>14.3f}{cm[k]:>16.3f}" for k in keys))
-    print(f"inference: {gs['ms_per_instance']} ms per instance (Gaussian), "
-          f"{cd['ms_per_instance']} (CAD)")
+    for solver in a.solver.split(","):
+        table(objs, dataset, a, solver, gs[solver], cd[solver], keys)
     for k, v in times.items():
         print(f"  {k:<32}{v / 60:>8.1f} min")
 

@@ -18,14 +18,20 @@ def gt_info_entry(px_count_all: int, bbox_obj: list[int], full_in_image: np.ndar
     """The entry of one instance: px_count_all and bbox_obj of its whole silhouette,
     full_in_image and visib (H,W bool) its full and visible masks in the image; valid (H,W
     bool) where the depth is valid (default: everywhere)."""
-    px_visib = int(visib.sum())
     px_valid = int((full_in_image & valid).sum()) if valid is not None else \
         int(full_in_image.sum())
+    return gt_info_from_counts(px_count_all, bbox_obj, int(visib.sum()), px_valid,
+                               bbox_from_mask(visib))
+
+
+def gt_info_from_counts(px_count_all: int, bbox_obj: list[int], px_visib: int, px_valid: int,
+                        bbox_visib: list[int]) -> dict:
+    """The same entry from counts already made: bbox_visib [x, y, w, h] of the visible mask."""
     return {
         "bbox_obj": list(bbox_obj) if px_visib > 0 else NO_BOX,
-        "bbox_visib": bbox_from_mask(visib) if px_visib > 0 else NO_BOX,
+        "bbox_visib": list(bbox_visib) if px_visib > 0 else NO_BOX,
         "px_count_all": int(px_count_all),
-        "px_count_valid": px_valid,
-        "px_count_visib": px_visib,
+        "px_count_valid": int(px_valid),
+        "px_count_visib": int(px_visib),
         "visib_fract": float(px_visib / px_count_all) if px_count_all > 0 else 0.0,
     }

@@ -24,8 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from sgpose_cli.bop.gt_info import gt_info_entry
+from sgpose_cli.bop.gt_info import gt_info_from_counts
 from sgpose_cli.generate.layout import SceneSpec
+from sgpose_cli.generate.instance_masks import instance_masks
 from sgpose_cli.generate.objects import ObjectGaussian
 from sgpose_cli.geometry.camera import backproject_pixels, bbox_from_mask
 from sgpose_cli.geometry.rotations import matrix_to_quat_wxyz, quat_multiply
@@ -37,7 +38,8 @@ MASK_ALPHA = 0.5
 @dataclass
 class InstanceMaps:
     """One annotated instance of a frame: pose (R, t m), masks (H,W bool), XYZ (H,W,3 m,
-    zero outside the full mask) and its gt_info entry."""
+    zero outside the full mask), its gt_info entry and the full mask's inclusive in-image box
+    [x0, y0, x1, y1] ([-1]*4 when empty)."""
 
     obj_id: int
     R: np.ndarray
@@ -46,6 +48,7 @@ class InstanceMaps:
     mask_visib: np.ndarray
     xyz: np.ndarray
     info: dict
+    box: list[int]
 
 
 @dataclass
@@ -107,12 +110,59 @@ def backproject(depth: np.ndarray, mask: np.ndarray, K: np.ndarray, R: np.ndarra
     return out
 
 
+def _xyz(own: np.ndarray, scene: np.ndarray, mask: np.ndarray, box: list[int], K: np.ndarray,
+         R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """`backproject` of the mask inside its inclusive box [x0, y0, x1, y1], from the
+    instance's own depth where it has one and the scene's elsewhere."""
+    out = np.zeros(mask.shape + (3,), np.float32)
+    if box[0] < 0:
+        return out
+    x0, y0, x1, y1 = box
+    win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+    ys, xs = np.nonzero(mask[win])
+    d = own[win][ys, xs]
+    d = np.where(d > 0, d, scene[win][ys, xs])
+    out[ys + y0, xs + x0] = backproject_pixels(xs + x0, ys + y0, d, K, R, t)
+    return out
+
+
+def _annotate(spec: SceneSpec, parts: list, out: dict, K: np.ndarray
+              ) -> tuple[list[InstanceMaps], float]:
+    """Masks, gt_info and XYZ of every annotated instance from the joint render, and the
+    seconds spent on XYZ."""
+    w, h = spec.width, spec.height
+    m = instance_masks(out["alpha"], out["share"], out["inst_alpha"], out["depth"], MASK_ALPHA,
+                       len(spec.instances))
+    instances, t_xyz = [], 0.0
+    for i, (o, R, t) in enumerate(spec.instances):
+        s, full = m["stats"][i], m["full"][i]
+        x0, y0, x1, y1 = s["box_full"]
+        if s["n_full"] > 0 and (x0 == 0 or y0 == 0 or x1 == w - 1 or y1 == h - 1):
+            px_all, bbox_obj = _amodal(parts[i], K, w, h)
+            px_all = max(px_all, s["n_full"])
+        else:
+            px_all, bbox_obj = s["n_full"], _xywh(s["box_full"])
+        ta = time.perf_counter()
+        xyz = _xyz(out["inst_depth"][..., i], out["depth"], full, s["box_full"], K, R, t)
+        t_xyz += time.perf_counter() - ta
+        info = gt_info_from_counts(px_all, bbox_obj, s["n_visib"], s["n_valid"],
+                                   _xywh(s["box_visib"]))
+        instances.append(InstanceMaps(o, R, t, full, m["owner"] == i, xyz, info,
+                                      s["box_full"]))
+    return instances, t_xyz
+
+
+def _xywh(box: list[int]) -> list[int]:
+    """bop_toolkit's [x, y, w = max - min, h] of an inclusive box; [-1]*4 stays."""
+    return box if box[0] < 0 else [box[0], box[1], box[2] - box[0], box[3] - box[1]]
+
+
 def render_frame(spec: SceneSpec, objects: dict[int, ObjectGaussian], rng: np.random.Generator,
                  background: np.ndarray, light_jitter: float = 0.0, noise_sigma: float = 0.0
                  ) -> Frame:
     """Render one image of the scene over `background` (H,W,3 uint8)."""
     t0 = time.perf_counter()
-    w, h, K = spec.width, spec.height, np.asarray(spec.K, float)
+    K = np.asarray(spec.K, float)
     n_ann = len(spec.instances)
     parts = [camera_surfels(objects[o], R, t, _gain(rng, light_jitter) if light_jitter else None)
              for o, R, t in spec.instances]
@@ -120,33 +170,16 @@ def render_frame(spec: SceneSpec, objects: dict[int, ObjectGaussian], rng: np.ra
     inst = np.concatenate([np.full(len(p[0]), min(i, n_ann), np.int32)
                            for i, p in enumerate(parts)])
     n_ch = n_ann + (1 if spec.distractors else 0)
-    out = _render(parts, inst, n_ch, K, w, h)
+    out = _render(parts, inst, n_ch, K, spec.width, spec.height)
     t1 = time.perf_counter()
-    fg = out["alpha"] > MASK_ALPHA
-    owner = np.argmax(out["share"], -1)
-    depth = np.where(fg, out["depth"], 0.0).astype(np.float32)
-    instances = []
-    t_xyz = 0.0
-    for i, (o, R, t) in enumerate(spec.instances):
-        visib = fg & (owner == i)
-        full = (out["inst_alpha"][..., i] > MASK_ALPHA) | visib
-        if full[0].any() or full[-1].any() or full[:, 0].any() or full[:, -1].any():
-            px_all, bbox_obj = _amodal(parts[i], K, w, h)
-            px_all = max(px_all, int(full.sum()))
-        else:
-            px_all, bbox_obj = int(full.sum()), bbox_from_mask(full)
-        ta = time.perf_counter()
-        own = out["inst_depth"][..., i]
-        xyz = backproject(np.where(own > 0, own, out["depth"]), full, K, R, t)
-        t_xyz += time.perf_counter() - ta
-        instances.append(InstanceMaps(o, R, t, full, visib, xyz,
-                                      gt_info_entry(px_all, bbox_obj, full, visib,
-                                                    valid=depth > 0)))
-    a = out["alpha"][..., None]
-    img = out["rgb"] * 255.0 + (1.0 - a) * background.astype(np.float32)
+    instances, t_xyz = _annotate(spec, parts, out, K)
+    depth = np.where(out["alpha"] > MASK_ALPHA, out["depth"], 0.0).astype(np.float32)
+    img = out["rgb"]                      # composited in place over the background
+    img *= 255.0
+    img += (1.0 - out["alpha"][..., None]) * background.astype(np.float32)
     if noise_sigma > 0:
         img += rng.normal(0, noise_sigma, img.shape)
+    np.rint(img, out=img)
     t2 = time.perf_counter()
-    return Frame(np.clip(np.round(img), 0, 255).astype(np.uint8), depth, instances,
-                 {"render_s": t1 - t0, "masks_s": t2 - t1 - t_xyz, "xyz_s": t_xyz},
-                 len(inst), out["n_pairs"])
+    return Frame(np.clip(img, 0, 255).astype(np.uint8), depth, instances,
+                 {"render_s": t1 - t0, "masks_s": t2 - t1 - t_xyz, "xyz_s": t_xyz}, len(inst), out["n_pairs"])

@@ -4,6 +4,7 @@ convention), and procedural distractor shapes made of surfels."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +21,8 @@ from sgpose_cli.splat.view import UNIT_PER_M
 
 @dataclass
 class ObjectGaussian:
-    """One object's surfels (model frame, metres) and the shape facts layouts need."""
+    """One object's surfels (model frame, metres) and the shape facts layouts need (computed
+    once: the surfels are not changed after loading)."""
 
     obj_id: int
     means: np.ndarray        # (N,3) m
@@ -30,24 +32,24 @@ class ObjectGaussian:
     sh: np.ndarray           # (N,K,3) SH coefficients
     path: Path | None = None
 
-    @property
+    @functools.cached_property
     def opaque(self) -> np.ndarray:
         """(M,3) centres with opacity >= 0.5 (the object's own point cloud, m)."""
         keep = self.opacities >= 0.5
         return self.means[keep] if keep.sum() >= 16 else self.means
 
-    @property
+    @functools.cached_property
     def diameter(self) -> float:
         """Largest distance between two opaque centres, from their bounding box diagonal (m)."""
         p = self.opaque
         return float(np.linalg.norm(p.max(0) - p.min(0)))
 
-    @property
+    @functools.cached_property
     def rest_z(self) -> float:
         """Height of the model origin above a table the object stands on, +Z up (m)."""
         return float(-np.percentile(self.opaque[:, 2], 0.5))
 
-    @property
+    @functools.cached_property
     def footprint(self) -> float:
         """Radius of the object's footprint around its vertical axis (m)."""
         return float(np.percentile(np.linalg.norm(self.opaque[:, :2], axis=1), 99.5))

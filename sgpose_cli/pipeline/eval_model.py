@@ -167,7 +167,8 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
             per_image = _estimate_image(model, img, scene, im, insts, sorted(want), dets,
                                         solver, targets, times, overlays)
             ests += per_image
-    name = f"sgpose-{Path(model_dir).name}_{ds.root.name}-{split}"
+    # BOP's METHOD_DATASET-SPLIT name; the solver is part of the method (both can be kept)
+    name = f"sgpose-{Path(model_dir).name}-{solver}_{ds.root.name}-{split}"
     res_dir = ctx.workspace / "results"
     csv = res_dir / f"{name}.csv"
     atomic_write_text(csv, format_results(ests))

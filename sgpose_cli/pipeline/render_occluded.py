@@ -16,7 +16,7 @@ from sgpose_cli.generate import layout
 from sgpose_cli.generate.compose import render_frame
 from sgpose_cli.generate.config import GenerateConfig
 from sgpose_cli.generate.objects import ObjectGaussian, load_object
-from sgpose_cli.generate.writer import write_frame, write_tables
+from sgpose_cli.generate.writer import overlapped, write_frame, write_tables
 from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
 from sgpose_cli.pipeline.reconstruct import object_ids
 from sgpose_cli.steps.atomic import atomic_dir
@@ -80,20 +80,22 @@ def render_chunk(ws: Path, cfg: GenerateConfig, source: SceneSource, chunk: int,
     n_inst = 0
     with atomic_dir(ws / cfg.split / f"{chunk:06d}") as tmp, \
             atomic_dir(ws / "xyz_crop" / cfg.split / f"{chunk:06d}") as xtmp:
-        for im_id in range(count):
-            rng = np.random.default_rng([cfg.seed, chunk, im_id])
-            spec = source(first + im_id, rng)
-            bg = (bgs.from_folder(bg_files, rng, spec.width, spec.height) if bg_files else
-                  bgs.procedural(rng, spec.width, spec.height))
-            frame = render_frame(spec, source.objects, rng, bg, cfg.light_jitter,
-                                 cfg.noise_sigma)
-            write_frame(tmp, xtmp, im_id, frame, np.asarray(spec.K, float), spec.R_w2c,
-                        spec.t_w2c, cfg.image_format, cfg.jpg_quality, cfg.depth_scale, tables)
-            for k in times:
-                times[k] += frame.times[k]
-            n_inst += len(frame.instances)
-            ctx.progress(f"render-occluded {cfg.split}/{chunk:06d}", im_id + 1, count,
-                         f"{n_inst} instances")
+        with overlapped() as submit:
+            for im_id in range(count):
+                rng = np.random.default_rng([cfg.seed, chunk, im_id])
+                spec = source(first + im_id, rng)
+                bg = (bgs.from_folder(bg_files, rng, spec.width, spec.height) if bg_files else
+                      bgs.procedural(rng, spec.width, spec.height))
+                frame = render_frame(spec, source.objects, rng, bg, cfg.light_jitter,
+                                     cfg.noise_sigma)
+                submit(write_frame, tmp, xtmp, im_id, frame, np.asarray(spec.K, float),
+                       spec.R_w2c, spec.t_w2c, cfg.image_format, cfg.jpg_quality,
+                       cfg.depth_scale, tables)
+                for k in times:
+                    times[k] += frame.times[k]
+                n_inst += len(frame.instances)
+                ctx.progress(f"render-occluded {cfg.split}/{chunk:06d}", im_id + 1, count,
+                             f"{n_inst} instances")
         write_tables(tmp, tables)
     return {"images": count, "instances": n_inst, **{k: round(v, 3) for k, v in times.items()}}
 

@@ -11,6 +11,7 @@ import io as _io
 import json
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -115,10 +116,15 @@ class PoseTraining:
         ds = self.ds_real if use_real else self.ds_syn
         return ds, rng.integers(0, len(ds), self.cfg.batch).tolist(), rng
 
-    def step(self, it: int) -> dict[str, float]:
-        """One optimiser step on iteration it's batch; returns the loss terms."""
+    def load_batch(self, it: int) -> dict:
+        """Iteration it's batch (a function of the seed and it alone)."""
         ds, idx, rng = self._draw(it)
-        batch = ds.batch(idx, rng)
+        return ds.batch(idx, rng)
+
+    def step(self, it: int, batch: dict | None = None) -> dict[str, float]:
+        """One optimiser step on iteration it's batch (loaded here when not given); returns
+        the loss terms."""
+        batch = self.load_batch(it) if batch is None else batch
         for g in self.opt.param_groups:
             g["lr"] = self.cfg.lr * lr_factor(it - 1, self.cfg)
         self.net.train()
@@ -156,19 +162,32 @@ class PoseTraining:
                 "val_rot_deg": float(np.mean(errs))}
 
     def train(self, progress: Callable[[dict], None] | None = None) -> None:
-        """Run (or resume) to cfg.iterations."""
+        """Run (or resume) to cfg.iterations; the next batch loads on a worker thread while
+        the network trains on this one (image decoding and torch release the GIL)."""
         cfg = self.cfg
-        while self.it < cfg.iterations:
-            it = self.it + 1
-            t0 = time.perf_counter()
-            rec = self.step(it)
-            self.elapsed += time.perf_counter() - t0
-            self.it = it
-            rec["time_s"] = self.elapsed
-            self.log.append(rec)
-            if it % cfg.val_every == 0 or it == cfg.iterations:
-                self.val_log.append(self.validate())
-            if progress:
-                progress(rec)
-            if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
-                self.save()
+        with ThreadPoolExecutor(1, thread_name_prefix="sgpose-loader") as pool:
+            nxt = pool.submit(self.load_batch, self.it + 1)
+            while self.it < cfg.iterations:
+                t0 = time.perf_counter()
+                batch = nxt.result()
+                if self.it + 2 <= cfg.iterations:
+                    nxt = pool.submit(self.load_batch, self.it + 2)
+                self._iterate(batch, t0, progress)
+
+    def _iterate(self, batch: dict, t0: float, progress: Callable[[dict], None] | None
+                 ) -> None:
+        """Train on the next iteration's batch (timed from t0), then log, validate and
+        checkpoint."""
+        cfg = self.cfg
+        it = self.it + 1
+        rec = self.step(it, batch)
+        self.elapsed += time.perf_counter() - t0
+        self.it = it
+        rec["time_s"] = self.elapsed
+        self.log.append(rec)
+        if it % cfg.val_every == 0 or it == cfg.iterations:
+            self.val_log.append(self.validate())
+        if progress:
+            progress(rec)
+        if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
+            self.save()

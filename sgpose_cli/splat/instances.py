@@ -37,8 +37,10 @@ def _forward_instances(start, gids, M, c2d, opac, rgb, inst, W, rgb_out, alpha_o
         joint = True
         for j in range(start[pix], start[pix + 1]):
             k = gids[j]
-            ok, alpha, z, _, _, _, _, _, _, _, _, _, _ = _pair(M, c2d, opac, k, x, y)
             i = inst[k]
+            if not joint and not own_on[pix, i]:
+                continue            # this pair changes no map: skip its geometry
+            ok, alpha, z, _, _, _, _, _, _, _, _, _, _ = _pair(M, c2d, opac, k, x, y)
             if joint:
                 if T * (1.0 - alpha) < T_THRESHOLD:
                     joint = False

@@ -1,0 +1,49 @@
+"""The numba mask pass of data generation against plain numpy on random maps (ties and empty
+instances included)."""
+
+import numpy as np
+
+from sgpose_cli.bop.gt_info import gt_info_entry, gt_info_from_counts
+from sgpose_cli.generate.instance_masks import instance_masks
+from sgpose_cli.generate.writer import xyz_crop
+from sgpose_cli.geometry.camera import bbox_from_mask
+
+
+def _box(mask: np.ndarray) -> list[int]:
+    ys, xs = np.nonzero(mask)
+    return [int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())] if len(xs) else [-1] * 4
+
+
+def test_instance_masks_match_numpy():
+    rng = np.random.default_rng(3)
+    H, W, C, n = 37, 53, 5, 4                     # channel 4: distractors, not annotated
+    alpha = rng.uniform(0, 1, (H, W)).astype(np.float32)
+    share = rng.integers(0, 4, (H, W, C)).astype(np.float32) / 4   # many exact ties
+    share[..., 3] = 0                                               # instance 3: never owns
+    inst_alpha = rng.uniform(0, 0.9, (H, W, C)).astype(np.float32)
+    inst_alpha[..., 2] = 0                                          # 2: only what it owns
+    depth = np.where(rng.uniform(size=(H, W)) < 0.9, rng.uniform(0.3, 1, (H, W)), 0)
+    depth = depth.astype(np.float32)
+    m = instance_masks(alpha, share, inst_alpha, depth, 0.5, n)
+    fg = alpha > 0.5
+    owner = np.where(fg, np.argmax(share, -1), -1)
+    assert np.array_equal(m["owner"], owner)
+    for i in range(n):
+        vis = owner == i
+        full = (inst_alpha[..., i] > 0.5) | vis
+        assert np.array_equal(m["full"][i], full)
+        s = m["stats"][i]
+        assert s["n_visib"] == vis.sum() and s["n_full"] == full.sum()
+        assert s["n_valid"] == (full & fg & (depth > 0)).sum()
+        assert s["box_visib"] == _box(vis) and s["box_full"] == _box(full)
+        e = gt_info_entry(int(full.sum()), bbox_from_mask(full), full, vis,
+                          valid=np.where(fg, depth, 0) > 0)
+        bv = s["box_visib"]
+        xywh = bv if bv[0] < 0 else [bv[0], bv[1], bv[2] - bv[0], bv[3] - bv[1]]
+        assert gt_info_from_counts(s["n_full"], bbox_from_mask(full), s["n_visib"],
+                                   s["n_valid"], xywh) == e
+    assert m["stats"][3]["n_visib"] == 0 and m["stats"][3]["box_visib"] == [-1] * 4
+    # the writer's crop from a known box equals the one it finds from the mask
+    xyz = rng.normal(size=(H, W, 3)).astype(np.float32)
+    a, b = xyz_crop(xyz, m["full"][0], m["stats"][0]["box_full"]), xyz_crop(xyz, m["full"][0])
+    assert a["xyxy"] == b["xyxy"] and np.array_equal(a["xyz_crop"], b["xyz_crop"])
