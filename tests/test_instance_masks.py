@@ -1,5 +1,5 @@
 """The numba mask pass of data generation against plain numpy on random maps (ties and empty
-instances included)."""
+instances included), and the writer thread that overlaps encoding with rendering."""
 
 import numpy as np
 
@@ -47,3 +47,36 @@ def test_instance_masks_match_numpy():
     xyz = rng.normal(size=(H, W, 3)).astype(np.float32)
     a, b = xyz_crop(xyz, m["full"][0], m["stats"][0]["box_full"]), xyz_crop(xyz, m["full"][0])
     assert a["xyxy"] == b["xyxy"] and np.array_equal(a["xyz_crop"], b["xyz_crop"])
+
+
+def test_overlapped_writer_keeps_order_bounds_the_queue_and_reraises():
+    import threading
+    import time
+
+    import pytest
+
+    from sgpose_cli.generate.writer import overlapped
+    done, ahead = [], []
+    lock = threading.Lock()
+
+    def work(i):
+        time.sleep(0.01)
+        with lock:
+            done.append(i)
+
+    with overlapped() as submit:
+        for i in range(6):
+            submit(work, i)
+            ahead.append(i - len(done))       # calls submitted but not finished
+    assert done == list(range(6)) and max(ahead) <= 2
+
+    def fail(i):
+        if i == 2:
+            raise OSError("disk full")
+        done.append(i)
+    done.clear()
+    with pytest.raises(OSError, match="disk full"):
+        with overlapped() as submit:
+            for i in range(5):
+                submit(fail, i)
+    assert done == [0, 1]                     # nothing after the failing call ran

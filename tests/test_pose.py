@@ -77,6 +77,36 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
         r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
                     "--oracle-boxes", "--solver", solver, "--out", tmp_path / "e3", "--json")
         assert r.code == 0, r.err
+    # detection files in both formats holding the GT visible boxes give the oracle's poses
+    coco, gdrn = [], {}
+    for sd in sorted((example_root / "test").iterdir()):
+        gt = json.loads((sd / "scene_gt.json").read_text())
+        info = json.loads((sd / "scene_gt_info.json").read_text())
+        for im, insts in gt.items():
+            for g, e in zip(insts, info[im]):
+                coco.append({"scene_id": int(sd.name), "image_id": int(im), "score": 1.0,
+                             "category_id": g["obj_id"], "bbox": e["bbox_visib"], "time": 0})
+                gdrn.setdefault(f"{int(sd.name)}/{int(im)}", []).append(
+                    {"obj_id": g["obj_id"], "bbox_est": e["bbox_visib"], "score": 1.0})
+    oracle = _poses(doc["results"])
+    for k, dets in enumerate((coco, gdrn)):
+        f = tmp_path / f"dets{k}.json"
+        f.write_text(json.dumps(dets))
+        r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                    "--detections", f, "--out", tmp_path / f"d{k}", "--json")
+        assert r.code == 0, r.err
+        assert r.json()["boxes"] == str(f) and _poses(r.json()["results"]) == oracle
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([{"scene_id": 1, "bbox": [0, 0, 4, 4]}]))
+    r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                "--detections", bad)
+    assert r.code == 3 and "bad.json" in r.err and "[0]" in r.err
+
+
+def _poses(csv_path: str) -> list[tuple]:
+    """(scene, im, obj, score, R, t) of a results CSV, the time column left out."""
+    rows = open(csv_path).read().strip().splitlines()[1:]
+    return [tuple(r.split(",")[:6]) for r in rows]
 
 
 def test_train_pose_bad_inputs(run_cli, example_export, tmp_path):

@@ -98,6 +98,18 @@ def _boxes(scene, im: int, insts: list[dict], o: int, dets, n_inst: int) -> list
                    if d["obj_id"] == o), key=lambda b: -b[1])[:n_inst]
 
 
+def _nearest_gt(info: list[dict], insts: list[dict], o: int, box) -> dict:
+    """The GT instance of object o whose visible box overlaps `box` (x, y, w, h) most."""
+    def iou(b):
+        x0, y0 = max(box[0], b[0]), max(box[1], b[1])
+        x1, y1 = min(box[0] + box[2], b[0] + b[2]), min(box[1] + box[3], b[1] + b[3])
+        inter = max(0.0, x1 - x0) * max(0.0, y1 - y0)
+        return inter / max(1e-9, box[2] * box[3] + b[2] * b[3] - inter)
+    k = max((k for k, g in enumerate(insts) if g["obj_id"] == o),
+            key=lambda k: iou(info[k]["bbox_visib"]))
+    return insts[k]
+
+
 def _estimate_image(model, img, scene, im: int, insts: list[dict], objs: list[int], dets,
                     solver: str, targets: list, times: list, overlays: list) -> list[dict]:
     """Estimates of one image's target objects; appends its targets, times and overlays."""
@@ -116,7 +128,7 @@ def _estimate_image(model, img, scene, im: int, insts: list[dict], objs: list[in
                               "t": e["t"].reshape(3, 1)})
             times.append(e["time_s"])
             if len(overlays) < 6:
-                g = [g for g in insts if g["obj_id"] == o][0]
+                g = _nearest_gt(scene.gt_info[im], insts, o, box)
                 overlays.append({"img": img, "K": K, "R": e["R"], "t": e["t"],
                                  "R_gt": g["cam_R_m2c"], "t_gt": g["cam_t_m2c"].reshape(3),
                                  "bbox": box, "corners": box_corners(model.lo[o], model.size[o]),
