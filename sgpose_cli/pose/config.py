@@ -34,6 +34,9 @@ class PoseConfig:
     """AdamW learning rate (from scratch)."""
     weight_decay: float = 1e-4
     """AdamW weight decay."""
+    pm_weight: float = 1.0
+    """Weight of the point-matching (rotation) loss; GDRNPP's is 1 (points in metres). The
+    other terms keep weight 1."""
     warmup: int = 500
     """Linear warm-up iterations (from 0.001 x lr)."""
     flat_frac: float = 0.72
@@ -63,6 +66,7 @@ class PoseConfig:
                  ("batch", self.batch >= 1, "at least 1"),
                  ("iterations", self.iterations >= 1, "at least 1"),
                  ("lr", self.lr > 0, "> 0"), ("weight_decay", self.weight_decay >= 0, ">= 0"),
+                 ("pm_weight", self.pm_weight >= 0, ">= 0"),
                  ("flat_frac", 0 <= self.flat_frac <= 1, "in [0, 1]"),
                  ("real_ratio", 0 <= self.real_ratio <= 1, "in [0, 1]"),
                  ("val_frac", 0 <= self.val_frac < 1, "in [0, 1)"),

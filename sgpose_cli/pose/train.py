@@ -132,7 +132,7 @@ class PoseTraining:
         objs = [self.classes[c] for c in batch["cls"].tolist()]
         terms = gdrn_losses(out, batch, torch.stack([self.points[o] for o in objs]),
                             [self.syms[o] for o in objs])
-        loss = sum(terms.values())
+        loss = sum(v * (self.cfg.pm_weight if k == "pm" else 1.0) for k, v in terms.items())
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
