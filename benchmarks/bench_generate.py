@@ -1,7 +1,7 @@
 """Synthetic data generation: tabletop scenes per second end to end (layout, background, render,
-masks, XYZ, encode + write as render-occluded runs them), for the numba forward-only pass and the PyTorch reference path, with the GT
-mesh z-buffer renderer on the same scenes (joint + per-instance masks, what `sgpose masks`
-does) as a second baseline, all in one run.
+masks, XYZ, encode + write as render-occluded runs them), for the numba forward-only pass and
+the PyTorch reference path, with the GT mesh z-buffer renderer on the same scenes (joint +
+per-instance masks, what `sgpose masks` does) as a second baseline, all in one run.
 
 Objects: the reconstructions of a workspace (`--workspace WS --obj ape,can,...`, e.g. the LM-O
 workspace of bench_reconstruct.py); without one, short reconstructions of the example dataset's

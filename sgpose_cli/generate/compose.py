@@ -182,4 +182,5 @@ def render_frame(spec: SceneSpec, objects: dict[int, ObjectGaussian], rng: np.ra
     np.rint(img, out=img)
     t2 = time.perf_counter()
     return Frame(np.clip(img, 0, 255).astype(np.uint8), depth, instances,
-                 {"render_s": t1 - t0, "masks_s": t2 - t1 - t_xyz, "xyz_s": t_xyz}, len(inst), out["n_pairs"])
+                 {"render_s": t1 - t0, "masks_s": t2 - t1 - t_xyz, "xyz_s": t_xyz}, len(inst),
+                 out["n_pairs"])
