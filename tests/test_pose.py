@@ -121,6 +121,15 @@ def test_train_pose_bad_inputs(run_cli, example_export, tmp_path):
     assert res.code == 3 and "xyz_crop" in res.err
     res = run_cli("-w", ws, "train-pose", "--dataset", ds, "--preset", "tiny", "--obj", "7")
     assert res.code == 3 and "object 7 is not in the dataset" in res.err
+    mesh = tmp_path / "mesh"            # a CAD mesh in place of a reconstruction is refused
+    shutil.copytree(example_export / "bop/example", mesh)
+    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+            "property float y\nproperty float z\nelement face 1\n"
+            "property list uchar int vertex_indices\nend_header\n").encode()
+    faces = np.array([3], np.uint8).tobytes() + np.arange(3, dtype="<i4").tobytes()
+    (mesh / "models/obj_000001.ply").write_bytes(head + np.eye(3, dtype="<f4").tobytes() + faces)
+    res = run_cli("-w", ws, "train-pose", "--dataset", mesh, "--preset", "tiny")
+    assert res.code == 3 and "obj_000001.ply" in res.err and "a mesh" in res.err, res.err
     res = run_cli("-w", ws, "eval", "--dataset", ds, "--model", tmp_path / "nope",
                   "--oracle-boxes")
     assert res.code == 3 and "model.pt" in res.err

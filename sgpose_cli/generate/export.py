@@ -188,27 +188,19 @@ def read_point_cloud(path: Path) -> np.ndarray:
     """(N,3) points (mm) of an exported model: a binary PLY of vertices only. A file with
     faces is a mesh, not a reconstruction, and is refused (exit 3): the pose network trains on
     the object Gaussians' point clouds alone."""
-    from sgpose_cli.splat.ply import PLY_TYPES
+    from sgpose_cli.splat.ply import parse_header, vertex_data
 
     path = Path(path)
     if not path.is_file():
         raise InvalidInputError(path, "model point cloud is missing")
     raw = path.read_bytes()
-    end = raw.find(b"end_header\n")
-    head = raw[:max(end, 0)].decode("ascii", "replace").splitlines()
-    if not raw.startswith(b"ply") or end < 0 or "format binary_little_endian 1.0" not in head:
-        raise InvalidInputError(path, "not a binary little-endian PLY point cloud")
-    props, n, element = [], 0, None
-    for line in head:
-        p = line.split()
-        if line.startswith("element"):
-            element = p[1]
-            if element == "vertex":
-                n = int(p[2])
-            elif int(p[2]) > 0:
-                raise InvalidInputError(path, f"has {p[2]} {element}s: a mesh, not an exported "
-                                              "reconstruction")
-        elif line.startswith("property") and element == "vertex":
-            props.append((p[-1], PLY_TYPES[p[1]]))
-    data = np.frombuffer(raw, np.dtype(props), count=n, offset=end + len("end_header\n"))
+    props, n, _, offset, counts = parse_header(path, raw)
+    for element, count in counts.items():
+        if element != "vertex" and count > 0:
+            raise InvalidInputError(path, f"has {count} {element}s: a mesh, not an exported "
+                                          "reconstruction")
+    for need in ("x", "y", "z"):
+        if need not in (nm for nm, _ in props):
+            raise InvalidInputError(path, "missing property", key=need)
+    data = vertex_data(path, raw, props, n, offset)
     return np.stack([data[k].astype(np.float64) for k in ("x", "y", "z")], 1)

@@ -110,16 +110,18 @@ PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": 
 MM_EXTENT = 10.0   # a model wider than this many units is in mm (no object is 10 m across)
 
 
-def _parse_header(path: Path, raw: bytes) -> tuple[list[tuple[str, str]], int, dict, int]:
-    """(vertex properties (name, numpy type), vertex count, sgpose comment keys, data offset)."""
+def parse_header(path: Path, raw: bytes
+                 ) -> tuple[list[tuple[str, str]], int, dict, int, dict[str, int]]:
+    """(vertex properties (name, numpy type), vertex count, sgpose comment keys, data offset,
+    the count of every element) of a binary little-endian PLY whose first element is vertex."""
     end = raw.find(b"end_header\n")
     if not raw.startswith(b"ply") or end < 0:
         raise InvalidInputError(path, "not a PLY file")
     header = raw[:end].decode("ascii", "replace").splitlines()
     if "format binary_little_endian 1.0" not in header:
-        raise InvalidInputError(path, "only binary little-endian splat PLYs are read (convert an "
+        raise InvalidInputError(path, "only binary little-endian PLYs are read (convert an "
                                       "ASCII or big-endian file first)")
-    props, n, element, comment = [], 0, None, {}
+    props, n, element, comment, counts = [], 0, None, {}, {}
     for line in header:
         parts = line.split()
         if line.startswith("element"):
@@ -131,6 +133,7 @@ def _parse_header(path: Path, raw: bytes) -> tuple[list[tuple[str, str]], int, d
                                                   "or gsplat export an uncompressed PLY)")
                 raise InvalidInputError(path, f"the vertex element must come first, got "
                                               f"{element!r}")
+            counts[element] = int(parts[2])
             if element == "vertex":
                 n = int(parts[2])
         elif line.startswith("property") and element == "vertex":
@@ -140,7 +143,17 @@ def _parse_header(path: Path, raw: bytes) -> tuple[list[tuple[str, str]], int, d
             props.append((parts[-1], PLY_TYPES[parts[1]]))
         elif line.startswith("comment sgpose"):
             comment = dict(re.findall(r"(\w+)=(\w+)", line))
-    return props, n, comment, end + len("end_header\n")
+    return props, n, comment, end + len("end_header\n"), counts
+
+
+def vertex_data(path: Path, raw: bytes, props: list[tuple[str, str]], n: int, offset: int
+                ) -> np.ndarray:
+    """The n vertex records (a structured array) of a file parsed by `parse_header`."""
+    dtype = np.dtype([(nm, t) for nm, t in props])
+    if len(raw) - offset < n * dtype.itemsize:
+        raise InvalidInputError(path, f"truncated: {n} vertices need {n * dtype.itemsize} "
+                                      f"bytes, the file has {len(raw) - offset}")
+    return np.frombuffer(raw, dtype=dtype, count=n, offset=offset)
 
 
 def _colours_as_sh(path: Path, data: np.ndarray, names: list[str]) -> np.ndarray:
@@ -174,12 +187,8 @@ def read_splat_ply(path: str | Path, units: str | None = None) -> SplatModel:
     if not path.is_file():
         raise InvalidInputError(path, "splat file is missing")
     raw = path.read_bytes()
-    props, n, comment, off = _parse_header(path, raw)
-    dtype = np.dtype([(nm, t) for nm, t in props])
-    if len(raw) - off < n * dtype.itemsize:
-        raise InvalidInputError(path, f"truncated: {n} vertices need {n * dtype.itemsize} "
-                                      f"bytes, the file has {len(raw) - off}")
-    data = np.frombuffer(raw, dtype=dtype, count=n, offset=off)
+    props, n, comment, off, _ = parse_header(path, raw)
+    data = vertex_data(path, raw, props, n, off)
     names = [nm for nm, _ in props]
     for need in ("x", "y", "z", "opacity", "scale_0", "scale_1", "rot_0"):
         if need not in names:
