@@ -116,13 +116,14 @@ def _estimate_image(model, img, scene, im: int, insts: list[dict], objs: list[in
     from sgpose_cli.pose.infer import estimate
 
     K = scene.camera[im]["cam_K"]
+    img_f = img.astype(np.float32) / 255.0         # once per image, not per instance
     per_image = []
     for o in objs:
         n_inst = sum(g["obj_id"] == o for g in insts)
         targets.append({"scene_id": scene.scene_id, "im_id": im, "obj_id": o,
                         "inst_count": n_inst})
         for box, s_box in _boxes(scene, im, insts, o, dets, n_inst):
-            e = estimate(model, img, K, o, np.asarray(box, float), solver)
+            e = estimate(model, img_f, K, o, np.asarray(box, float), solver)
             per_image.append({"scene_id": scene.scene_id, "im_id": im, "obj_id": o,
                               "score": e["score"] * s_box, "R": e["R"],
                               "t": e["t"].reshape(3, 1)})

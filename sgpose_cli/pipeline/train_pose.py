@@ -12,6 +12,7 @@ from sgpose_cli.bop.dataset import dataset_obj_names
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
 from sgpose_cli.pose.config import PoseConfig, pose_preset
+from sgpose_cli.pose.data import read_models_info
 from sgpose_cli.figures import save_figure
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.steps.config import resolve_checked, save_run_config, to_toml
@@ -20,11 +21,8 @@ from sgpose_cli.steps.engine import Unit
 
 def dataset_classes(root: Path, objs: list[str]) -> list[int]:
     """The objects to train: the requested ones, or every object of models_info.json."""
-    info = root / "models" / "models_info.json"
-    if not info.is_file():
-        raise InvalidInputError(info, "missing: the dataset has no models_info.json (an "
-                                      "`sgpose export-bop` dataset has one)")
-    have = sorted(io.load_models_info(info))
+    info, entries = read_models_info(root)
+    have = sorted(entries)
     if not objs:
         return have
     ids = resolve_objs(objs, dataset_obj_names(io.BopDataset(root)))

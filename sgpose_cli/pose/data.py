@@ -50,14 +50,20 @@ class ObjectModel:
     symmetries: np.ndarray  # (S,3,3) rotations (identity first)
 
 
-def load_models(root: Path, obj_ids: list[int], regions: int, n_points: int = 1000,
-                seed: int = 0) -> dict[int, ObjectModel]:
-    """The exported models (models/ and models_info.json; exit 3 naming the file when absent)."""
-    info_path = root / "models" / "models_info.json"
+def read_models_info(root: Path) -> tuple[Path, dict[int, dict]]:
+    """(path, entries by obj_id) of an export's models/models_info.json (exit 3 naming the file
+    when absent)."""
+    info_path = Path(root) / "models" / "models_info.json"
     if not info_path.is_file():
         raise InvalidInputError(info_path, "missing: the dataset has no models_info.json (an "
                                            "`sgpose export-bop` dataset has one)")
-    info = io.load_models_info(info_path)
+    return info_path, io.load_models_info(info_path)
+
+
+def load_models(root: Path, obj_ids: list[int], regions: int, n_points: int = 1000,
+                seed: int = 0) -> dict[int, ObjectModel]:
+    """The exported models (models/ and models_info.json; exit 3 naming the file when absent)."""
+    info_path, info = read_models_info(root)
     out = {}
     rng = np.random.default_rng(seed)
     for o in obj_ids:

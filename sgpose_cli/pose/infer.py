@@ -55,13 +55,16 @@ def load_model(path: Path) -> PoseModel:
 @torch.no_grad()
 def estimate(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
              bbox_xywh: np.ndarray, solver: str = "patch-pnp") -> dict:
-    """Pose of one instance: {R, t (mm), score, time_s}; img (H,W,3) uint8 RGB."""
+    """Pose of one instance: {R, t (mm), score, time_s}; img (H,W,3) RGB, uint8 or float32
+    in [0, 1] (convert once per image when it has several instances)."""
     t0 = time.perf_counter()
     h, w = img.shape[:2]
     cfg = model.cfg
     c, s = pg.roi_box(bbox_xywh, (w, h), None)
     out_r = cfg.in_res // 4
-    roi = pg.crop(img.astype(np.float32) / 255.0, c, s, cfg.in_res).transpose(2, 0, 1)
+    if img.dtype == np.uint8:
+        img = img.astype(np.float32) / 255.0
+    roi = pg.crop(img, c, s, cfg.in_res).transpose(2, 0, 1)
     c2d = pg.crop(coord2d(w, h), c, s, out_r, nearest=True).transpose(2, 0, 1)
     cls = torch.as_tensor([model.classes.index(obj_id)])
     out = model.net(torch.as_tensor(roi)[None], torch.as_tensor(c2d)[None], cls)
