@@ -23,12 +23,11 @@ import numpy as np
 import torch
 from _common import REPO, peak_rss_mib
 
-from sgpose_cli.generate import backgrounds
 from sgpose_cli.generate.compose import render_frame
 from sgpose_cli.generate.config import GenerateConfig
 from sgpose_cli.generate.objects import load_object
-from sgpose_cli.generate.writer import overlapped, write_frame, write_tables
-from sgpose_cli.pipeline.render_occluded import SceneSource
+from sgpose_cli.generate.writer import write_tables
+from sgpose_cli.pipeline.render_occluded import STAGES, SceneSource, render_images
 
 
 def sg(ws: Path, *args: str) -> None:
@@ -52,48 +51,24 @@ def scenes(ws: Path, ids: list[int], distractors: int):
     return objects, SceneSource(ws, GenerateConfig(distractors=distractors), objects, None)
 
 
-def specs_of(source: SceneSource, first: int, n: int) -> list:
-    """(SceneSpec, rng) of images first..first+n-1, as `run_fast` draws them."""
+def specs_of(source: SceneSource, seed: tuple[int, ...], n: int) -> list:
+    """(SceneSpec, rng) of images 0..n-1 as `render_images` draws them from seed."""
     out = []
-    for i in range(first, first + n):
-        rng = np.random.default_rng([0, i])
+    for i in range(n):
+        rng = np.random.default_rng([*seed, i])
         out.append((source(i, rng), rng))
     return out
 
 
-def run_fast(objects, source: SceneSource, first: int, n: int, out: Path) -> dict:
-    """End to end as render-occluded runs it (layout, background, render, masks, XYZ, then
-    encode + write on the writer thread, overlapped); returns per-stage seconds."""
-    st = {"layout_s": 0.0, "background_s": 0.0, "render_s": 0.0, "masks_s": 0.0, "xyz_s": 0.0,
-          "write_s": 0.0}
+def run_fast(source: SceneSource, seed: tuple[int, ...], n: int, out: Path) -> dict:
+    """End to end as render-occluded runs a chunk (`render_images`: layout, background,
+    render, masks, XYZ, then encode + write on the writer thread); per-stage seconds."""
     tables: dict = {"gt": {}, "camera": {}, "info": {}}
-    surf, pairs = [], []
-
-    def write(*args) -> None:
-        tw = time.perf_counter()
-        write_frame(*args)
-        st["write_s"] += time.perf_counter() - tw
     t0 = time.perf_counter()
-    with overlapped() as submit:
-        for im in range(first, first + n):
-            ta = time.perf_counter()
-            rng = np.random.default_rng([0, im])
-            spec = source(im, rng)
-            tb = time.perf_counter()
-            bg = backgrounds.procedural(rng, spec.width, spec.height)
-            st["layout_s"] += tb - ta
-            st["background_s"] += time.perf_counter() - tb
-            f = render_frame(spec, objects, rng, bg, 0.2)
-            submit(write, out, out / "xyz", im, f, spec.K, spec.R_w2c, spec.t_w2c, "jpg", 95,
-                   0.1, tables)
-            for k in ("render_s", "masks_s", "xyz_s"):
-                st[k] += f.times[k]
-            surf.append(f.n_surfels)
-            pairs.append(f.n_pairs)
+    st = render_images(source.cfg, source, 0, n, seed, None, out, out / "xyz", tables)
     write_tables(out, tables)
-    st["total_s"] = time.perf_counter() - t0
-    st["surfels"], st["pairs"] = float(np.mean(surf)), float(np.mean(pairs))
-    return st
+    return {**st, "total_s": time.perf_counter() - t0, "surfels": st["surfels"] / n,
+            "pairs": st["pairs"] / n}
 
 
 def run_reference(objects, specs) -> float:
@@ -146,10 +121,10 @@ def main() -> None:
         ws, ids, gt_models = a.workspace, [int(x) for x in a.obj.split(",")], a.gt_models
     objects, source = scenes(ws, ids, a.distractors)
     out = Path(tempfile.mkdtemp(prefix="bench_gen_out_"))
-    run_fast(objects, source, 0, 1, out / "warm")            # numba compile
+    run_fast(source, (0, 0), 1, out / "warm")            # numba compile
     n = a.scenes
-    fast = run_fast(objects, source, 1, n, out / "run")
-    specs = specs_of(source, 1, n)
+    fast = run_fast(source, (0, 1), n, out / "run")
+    specs = specs_of(source, (0, 1), n)
     ref = run_reference(objects, specs[:a.reference_scenes])
     mesh = run_meshes(gt_models, specs) if gt_models is not None else None
     w, h = specs[0][0].width, specs[0][0].height
@@ -158,7 +133,7 @@ def main() -> None:
     print(f"{'path':<34}{'scenes/s':>10}{'ms/scene':>10}")
     print(f"{'fast, end to end (render..write)':<34}{n / fast['total_s']:>10.2f}"
           f"{1000 * fast['total_s'] / n:>10.1f}")
-    for k in ("layout_s", "background_s", "render_s", "masks_s", "xyz_s", "write_s"):
+    for k in STAGES:
         label = k[:-2] + (" (writer thread)" if k == "write_s" else "")
         print(f"{'  ' + label + ' (ms)':<34}{'':>10}{1000 * fast[k] / n:>10.1f}")
     print(f"{'PyTorch reference, render only':<34}{1 / ref:>10.2f}{1000 * ref:>10.1f}"

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from sgpose_cli.bop import io
+from sgpose_cli.pipeline.render_occluded import STAGES
 
 
 def _copy(recon_ws, tmp_path):
@@ -146,7 +147,10 @@ def test_same_seed_gives_identical_json_and_masks(run_cli, recon_ws, tmp_path):
     files = []
     for k in range(2):
         ws = _copy(recon_ws, tmp_path / str(k))
-        _render(run_cli, ws)
+        units = _render(run_cli, ws, "--json").json()["units"]
+        # every stage of every chunk is timed (what bench_generate reports)
+        assert [u["images"] for u in units] == [4, 2]
+        assert all(u[s] >= 0 for u in units for s in STAGES) and units[0]["render_s"] > 0
         files.append({p.relative_to(ws): p.read_bytes() for p in (ws / "train_pbr").rglob("*")
                       if p.suffix in (".json", ".png")})
     assert files[0] == files[1] and len(files[0]) > 20

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -70,34 +72,63 @@ class SceneSource:
                                self.h, rng, cfg.distractors)
 
 
+STAGES = ("layout_s", "background_s", "render_s", "masks_s", "xyz_s", "write_s")
+
+
+def render_images(cfg: GenerateConfig, source: SceneSource, first: int, count: int,
+                  seed: tuple[int, ...], bg_files: list[Path] | None, out: Path, xout: Path,
+                  tables: dict, progress: Callable[[int, int, int], None] | None = None
+                  ) -> dict:
+    """Images first..first+count-1 of source as image ids 0..count-1: layout, background and
+    render here, encoding and writing (rgb, depth, masks into out, XYZ crops into xout, rows
+    into tables) on the writer thread one image behind. Image i draws from the generator
+    (*seed, i). Returns the summed seconds of every stage and the instance, surfel and pair
+    counts; progress(done, count, instances) after each image."""
+    st: dict = {**dict.fromkeys(STAGES, 0.0), "instances": 0, "surfels": 0, "pairs": 0}
+
+    def write(*args) -> None:
+        t0 = time.perf_counter()
+        write_frame(*args)
+        st["write_s"] += time.perf_counter() - t0      # read only after the thread is joined
+
+    with overlapped() as submit:
+        for im_id in range(count):
+            t0 = time.perf_counter()
+            rng = np.random.default_rng([*seed, im_id])
+            spec = source(first + im_id, rng)
+            t1 = time.perf_counter()
+            bg = (bgs.from_folder(bg_files, rng, spec.width, spec.height) if bg_files else
+                  bgs.procedural(rng, spec.width, spec.height))
+            st["layout_s"] += t1 - t0
+            st["background_s"] += time.perf_counter() - t1
+            frame = render_frame(spec, source.objects, rng, bg, cfg.light_jitter,
+                                 cfg.noise_sigma)
+            submit(write, out, xout, im_id, frame, np.asarray(spec.K, float), spec.R_w2c,
+                   spec.t_w2c, cfg.image_format, cfg.jpg_quality, cfg.depth_scale, tables)
+            for k in ("render_s", "masks_s", "xyz_s"):
+                st[k] += frame.times[k]
+            st["instances"] += len(frame.instances)
+            st["surfels"] += frame.n_surfels
+            st["pairs"] += frame.n_pairs
+            if progress:
+                progress(im_id + 1, count, st["instances"])
+    return st
+
+
 def render_chunk(ws: Path, cfg: GenerateConfig, source: SceneSource, chunk: int,
                  bg_files: list[Path] | None, ctx: StepContext) -> dict:
     """Render and write one chunk; returns counts and summed stage times (s)."""
     first = chunk * cfg.chunk_size
     count = min(cfg.chunk_size, source.n - first)
     tables: dict = {"gt": {}, "camera": {}, "info": {}}
-    times = {"render_s": 0.0, "masks_s": 0.0, "xyz_s": 0.0}
-    n_inst = 0
+    label = f"render-occluded {cfg.split}/{chunk:06d}"
     with atomic_dir(ws / cfg.split / f"{chunk:06d}") as tmp, \
             atomic_dir(ws / "xyz_crop" / cfg.split / f"{chunk:06d}") as xtmp:
-        with overlapped() as submit:
-            for im_id in range(count):
-                rng = np.random.default_rng([cfg.seed, chunk, im_id])
-                spec = source(first + im_id, rng)
-                bg = (bgs.from_folder(bg_files, rng, spec.width, spec.height) if bg_files else
-                      bgs.procedural(rng, spec.width, spec.height))
-                frame = render_frame(spec, source.objects, rng, bg, cfg.light_jitter,
-                                     cfg.noise_sigma)
-                submit(write_frame, tmp, xtmp, im_id, frame, np.asarray(spec.K, float),
-                       spec.R_w2c, spec.t_w2c, cfg.image_format, cfg.jpg_quality,
-                       cfg.depth_scale, tables)
-                for k in times:
-                    times[k] += frame.times[k]
-                n_inst += len(frame.instances)
-                ctx.progress(f"render-occluded {cfg.split}/{chunk:06d}", im_id + 1, count,
-                             f"{n_inst} instances")
+        st = render_images(cfg, source, first, count, (cfg.seed, chunk), bg_files, tmp, xtmp,
+                           tables, lambda i, n, k: ctx.progress(label, i, n, f"{k} instances"))
         write_tables(tmp, tables)
-    return {"images": count, "instances": n_inst, **{k: round(v, 3) for k, v in times.items()}}
+    return {"images": count, "instances": st["instances"],
+            **{k: round(st[k], 3) for k in STAGES}}
 
 
 def run_render_occluded(ctx: StepContext, objs: list[str], cli_values: dict,
