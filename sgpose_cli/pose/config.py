@@ -34,9 +34,12 @@ class PoseConfig:
     """AdamW learning rate (from scratch)."""
     weight_decay: float = 1e-4
     """AdamW weight decay."""
-    pm_weight: float = 1.0
-    """Weight of the point-matching (rotation) loss; GDRNPP's is 1 (points in metres). The
-    other terms keep weight 1."""
+    pm_weight: float = 10.0
+    """Weight of the point-matching (rotation) loss, points in metres; the other terms keep
+    weight 1. GDRNPP's 1 (with an ImageNet-pretrained backbone) leaves the rotation near
+    chance for thousands of iterations from scratch: the SITE terms are ~20x larger and share
+    Patch-PnP's layers. With 10, Patch-PnP alone on exact correspondences reaches 35 deg in
+    500 iterations instead of 93 (benchmarks/pose_pnp_gt.py)."""
     warmup: int = 500
     """Linear warm-up iterations (from 0.001 x lr)."""
     flat_frac: float = 0.72
