@@ -1,0 +1,63 @@
+"""Real-image scores along a training run: each training checkpoint (`ckpt/last.pt` copies
+taken while `train-pose` ran) becomes a model beside the final one (WORKSPACE/pose/NAME_itN/)
+and is scored with `eval --model --oracle-boxes`, so the curve shows whether more iterations
+would lift the real scores. Prints, per checkpoint, the held-back synthetic validation of the
+log and the mean real ADD(S)-0.1d, Proj@5px, MSSD and MSPD.
+Run: .venv/bin/python benchmarks/pose_checkpoints.py --workspace WS --dataset WS/lmo
+     --snapshots DIR [--name lmo] [--solver patch-pnp]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+from pathlib import Path
+
+from bench_pose import sg  # (its _common import puts the repository on sys.path)
+
+import torch
+
+from sgpose_cli.steps.atomic import atomic_write_bytes
+
+
+def checkpoint_model(final: Path, ckpt: Path, out_dir: Path) -> tuple[int, list]:
+    """Write out_dir/model.pt: the final model's config, classes and boxes with the
+    checkpoint's weights; returns (its iteration, its validation log)."""
+    st = torch.load(ckpt, weights_only=False)
+    model = torch.load(final, weights_only=False)
+    model["net"] = st["net"]
+    buf = io.BytesIO()
+    torch.save(model, buf)
+    atomic_write_bytes(out_dir / "model.pt", buf.getvalue())
+    return int(st["it"]), st["val"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workspace", type=Path, required=True)
+    ap.add_argument("--dataset", type=Path, required=True, help="the real BOP dataset")
+    ap.add_argument("--snapshots", type=Path, required=True, help="folder of ckpt copies")
+    ap.add_argument("--name", default="lmo")
+    ap.add_argument("--solver", default="patch-pnp")
+    a = ap.parse_args()
+    final = a.workspace / "pose" / a.name / "model.pt"
+    rows = []
+    for ckpt in sorted(a.snapshots.glob("*.pt")):
+        it = int(torch.load(ckpt, weights_only=False)["it"])
+        out = a.workspace / "pose" / f"{a.name}_it{it:06d}"
+        it, val = checkpoint_model(final, ckpt, out)
+        doc = sg(a.workspace, "eval", "--dataset", str(a.dataset), "--model", str(out),
+                 "--oracle-boxes", "--solver", a.solver)
+        rows.append((it, val[-1] if val else {}, doc["summary"]["mean_over_objects"]))
+    keys = ["add_s_0.1d", "proj_5px", "mssd", "mspd"]
+    print(f"{a.workspace}: {a.solver}, oracle boxes; synthetic = held-back validation")
+    print(f"{'iteration':>10}{'syn rot deg':>13}{'syn ADD':>9}" + "".join(f"{k:>12}"
+                                                                        for k in keys))
+    for it, v, m in sorted(rows, key=lambda r: r[0]):
+        print(f"{it:>10}{v.get('val_rot_deg', float('nan')):>13.1f}"
+              f"{v.get('val_add01', float('nan')):>9.3f}" + "".join(f"{m[k]:>12.3f}"
+                                                                   for k in keys))
+
+
+if __name__ == "__main__":
+    main()

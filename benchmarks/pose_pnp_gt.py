@@ -1,0 +1,131 @@
+"""Patch-PnP alone on ground-truth correspondences: how fast the rotation / translation head
+learns when its input (normalised XYZ inside the visible mask, 2D coordinates, one-hot surface
+regions) is exact, so a slow rotation in full training can be told apart from a head that
+cannot learn. ROIs come from an exported dataset's train_pbr (dynamic zoom-in, no image
+needed), cached once; the held-out ROIs are other instances. Prints the held-out rotation
+error, centre and depth errors along the run, and the same for a head that sees the XYZ with
+noise (uniform, +-noise of the box) as a stand-in for predicted maps.
+Run: .venv/bin/python benchmarks/pose_pnp_gt.py --dataset WS/bop/NAME [--rois 2000]
+     [--iterations 1500] [--noise 0,0.1] [--pm-weight W] [--lr LR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import peak_rss_mib
+
+import torch
+import torch.nn.functional as F
+
+from sgpose_cli.pose.config import PoseConfig
+from sgpose_cli.pose.data import RoiDataset, index_instances, load_models, read_models_info
+from sgpose_cli.pose.losses import point_matching, predicted_pose
+from sgpose_cli.pose.net import PatchPnP
+
+KEYS = ("xyz", "coord2d", "vis", "region", "cls", "R", "t", "K", "center", "box_wh", "ratio",
+        "site")
+
+
+def roi_cache(ds: RoiDataset, idx: list[int], seed: int) -> dict[str, torch.Tensor]:
+    """The targets of ROIs idx (one zoom-in each) stacked as tensors."""
+    rng = np.random.default_rng(seed)
+    ss = [ds.sample(i, rng) for i in idx]
+    out = {}
+    for k in KEYS:
+        a = np.stack([s[k] for s in ss])
+        out[k] = torch.as_tensor(a if a.dtype.kind in "bi" else a.astype(np.float32))
+    return out
+
+
+def pnp_input(b: dict, regions: int, noise: float, gen: torch.Generator) -> tuple:
+    """(xyz, coord2d, region logits) as Patch-PnP sees them, from exact targets."""
+    vis = b["vis"][:, None].float()
+    xyz = b["xyz"]
+    if noise > 0:
+        xyz = xyz + noise * (2 * torch.rand(xyz.shape, generator=gen) - 1)
+    logits = 10.0 * F.one_hot(b["region"], regions + 1).permute(0, 3, 1, 2).float()
+    return xyz * vis, b["coord2d"], logits
+
+
+def errors(out: dict, b: dict) -> tuple[float, float, float]:
+    """Mean rotation (deg), centre (px of the box) and depth (mm) errors of a batch."""
+    R, t = predicted_pose(out, b)
+    c = ((torch.einsum("bij,bij->b", R, b["R"]) - 1) / 2).clamp(-1, 1)
+    rot = torch.rad2deg(torch.arccos(c)).mean()
+    dc = (out["site"][:, :2] - b["site"][:, :2]).abs().mean()
+    dz = 1000 * (t[:, 2] - b["t"][:, 2]).abs().mean()
+    return float(rot), float(dc), float(dz)
+
+
+def train(train_b: dict, val_b: dict, models: dict, classes: list[int], cfg: PoseConfig,
+          iterations: int, noise: float, seed: int = 0) -> list[tuple]:
+    """Train a fresh Patch-PnP on the cached ROIs; returns (it, rot, centre, depth) rows."""
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    net = PatchPnP(cfg.regions, cfg.pnp_ch, tuple(cfg.fc), cfg.in_res // 4)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    pts = {o: torch.as_tensor(m.points, dtype=torch.float32) for o, m in models.items()}
+    syms = {o: torch.as_tensor(m.symmetries, dtype=torch.float32) for o, m in models.items()}
+    n, rows = len(train_b["cls"]), []
+    for it in range(1, iterations + 1):
+        sel = torch.randint(0, n, (cfg.batch,), generator=gen)
+        b = {k: v[sel] for k, v in train_b.items()}
+        rot6d, site = net(*pnp_input(b, cfg.regions, noise, gen))
+        objs = [classes[c] for c in b["cls"].tolist()]
+        R, _ = predicted_pose({"rot6d": rot6d, "site": site}, b)
+        loss = cfg.pm_weight * point_matching(R, b["R"],
+                                              torch.stack([pts[o] for o in objs]),
+                                              [syms[o] for o in objs]) + \
+            (site - b["site"]).abs().mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if it % max(1, iterations // 6) == 0 or it == iterations:
+            with torch.no_grad():
+                rot6d, site = net(*pnp_input(val_b, cfg.regions, noise, gen))
+                rows.append((it, *errors({"rot6d": rot6d, "site": site}, val_b)))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dataset", type=Path, required=True)
+    ap.add_argument("--rois", type=int, default=2000)
+    ap.add_argument("--val", type=int, default=300)
+    ap.add_argument("--iterations", type=int, default=1500)
+    ap.add_argument("--noise", default="0,0.1", help="comma-separated XYZ noise levels")
+    ap.add_argument("--pm-weight", type=float, default=None, help="[the lite preset's]")
+    ap.add_argument("--lr", type=float, default=None, help="[the lite preset's]")
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    cfg = PoseConfig()
+    cfg.pm_weight = cfg.pm_weight if a.pm_weight is None else a.pm_weight
+    cfg.lr = cfg.lr if a.lr is None else a.lr
+    classes = sorted(read_models_info(a.dataset)[1])
+    models = load_models(a.dataset, classes, cfg.regions)
+    items = index_instances(a.dataset, ["train_pbr"], classes)
+    order = np.random.default_rng(0).permutation(len(items))
+    ds = RoiDataset(a.dataset, items, models, classes, cfg.in_res, aug=True)
+    t0 = time.perf_counter()
+    train_b = roi_cache(ds, order[:a.rois].tolist(), 1)
+    val_b = roi_cache(ds, order[a.rois:a.rois + a.val].tolist(), 2)
+    print(f"{a.dataset}: {a.rois} training ROIs, {a.val} held out, cached in "
+          f"{time.perf_counter() - t0:.0f} s; lite Patch-PnP, batch {cfg.batch}, lr {cfg.lr}, "
+          f"pm_weight {cfg.pm_weight}")
+    for noise in (float(x) for x in a.noise.split(",")):
+        t0 = time.perf_counter()
+        rows = train(train_b, val_b, models, classes, cfg, a.iterations, noise)
+        print(f"\nXYZ noise +-{noise:.2f} of the box ({time.perf_counter() - t0:.0f} s)")
+        print(f"{'iteration':>10}{'rot deg':>10}{'centre':>10}{'depth mm':>10}")
+        for it, r, c, z in rows:
+            print(f"{it:>10}{r:>10.1f}{c:>10.3f}{z:>10.1f}")
+    print(f"peak RSS {peak_rss_mib() / 1024:.2f} GiB")
+
+
+if __name__ == "__main__":
+    main()
