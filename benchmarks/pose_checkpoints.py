@@ -20,16 +20,12 @@ import torch
 from sgpose_cli.steps.atomic import atomic_write_bytes
 
 
-def checkpoint_model(final: Path, ckpt: Path, out_dir: Path) -> tuple[int, list]:
-    """Write out_dir/model.pt: the final model's config, classes and boxes with the
-    checkpoint's weights; returns (its iteration, its validation log)."""
-    st = torch.load(ckpt, weights_only=False)
-    model = torch.load(final, weights_only=False)
-    model["net"] = st["net"]
+def checkpoint_model(final: dict, ckpt: dict, out_dir: Path) -> None:
+    """Write out_dir/model.pt: the final model's config, classes and boxes (its loaded
+    model.pt) with a loaded checkpoint's weights."""
     buf = io.BytesIO()
-    torch.save(model, buf)
+    torch.save({**final, "net": ckpt["net"]}, buf)
     atomic_write_bytes(out_dir / "model.pt", buf.getvalue())
-    return int(st["it"]), st["val"]
 
 
 def main() -> None:
@@ -40,12 +36,13 @@ def main() -> None:
     ap.add_argument("--name", default="lmo")
     ap.add_argument("--solver", default="patch-pnp")
     a = ap.parse_args()
-    final = a.workspace / "pose" / a.name / "model.pt"
+    final = torch.load(a.workspace / "pose" / a.name / "model.pt", weights_only=False)
     rows = []
-    for ckpt in sorted(a.snapshots.glob("*.pt")):
-        it = int(torch.load(ckpt, weights_only=False)["it"])
+    for path in sorted(a.snapshots.glob("*.pt")):
+        ckpt = torch.load(path, weights_only=False)
+        it, val = int(ckpt["it"]), ckpt["val"]
         out = a.workspace / "pose" / f"{a.name}_it{it:06d}"
-        it, val = checkpoint_model(final, ckpt, out)
+        checkpoint_model(final, ckpt, out)
         doc = sg(a.workspace, "eval", "--dataset", str(a.dataset), "--model", str(out),
                  "--oracle-boxes", "--solver", a.solver)
         rows.append((it, val[-1] if val else {}, doc["summary"]["mean_over_objects"]))

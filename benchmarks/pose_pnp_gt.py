@@ -21,9 +21,10 @@ from _common import peak_rss_mib
 import torch
 import torch.nn.functional as F
 
+from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import RoiDataset, index_instances, load_models, read_models_info
-from sgpose_cli.pose.losses import point_matching, predicted_pose
+from sgpose_cli.pose.losses import point_matching, predicted_pose, site_losses
 from sgpose_cli.pose.net import PatchPnP
 
 KEYS = ("xyz", "coord2d", "vis", "region", "cls", "R", "t", "K", "center", "box_wh", "ratio",
@@ -54,8 +55,7 @@ def pnp_input(b: dict, regions: int, noise: float, gen: torch.Generator) -> tupl
 def errors(out: dict, b: dict) -> tuple[float, float, float]:
     """Mean rotation (deg), centre (px of the box) and depth (mm) errors of a batch."""
     R, t = predicted_pose(out, b)
-    c = ((torch.einsum("bij,bij->b", R, b["R"]) - 1) / 2).clamp(-1, 1)
-    rot = torch.rad2deg(torch.arccos(c)).mean()
+    rot = geodesic_deg(R.numpy(), b["R"].numpy()).mean()
     dc = (out["site"][:, :2] - b["site"][:, :2]).abs().mean()
     dz = 1000 * (t[:, 2] - b["t"][:, 2]).abs().mean()
     return float(rot), float(dc), float(dz)
@@ -77,10 +77,9 @@ def train(train_b: dict, val_b: dict, models: dict, classes: list[int], cfg: Pos
         rot6d, site = net(*pnp_input(b, cfg.regions, noise, gen))
         objs = [classes[c] for c in b["cls"].tolist()]
         R, _ = predicted_pose({"rot6d": rot6d, "site": site}, b)
-        loss = cfg.pm_weight * point_matching(R, b["R"],
-                                              torch.stack([pts[o] for o in objs]),
-                                              [syms[o] for o in objs]) + \
-            (site - b["site"]).abs().mean()
+        pm = point_matching(R, b["R"], torch.stack([pts[o] for o in objs]),
+                            [syms[o] for o in objs])
+        loss = cfg.pm_weight * pm + sum(site_losses(site, b["site"]).values())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

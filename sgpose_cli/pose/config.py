@@ -38,8 +38,8 @@ class PoseConfig:
     """Weight of the point-matching (rotation) loss, points in metres; the other terms keep
     weight 1. GDRNPP's 1 (with an ImageNet-pretrained backbone) leaves the rotation near
     chance for thousands of iterations from scratch: the SITE terms are ~20x larger and share
-    Patch-PnP's layers. With 10, Patch-PnP alone on exact correspondences reaches 35 deg in
-    500 iterations instead of 93 (benchmarks/pose_pnp_gt.py)."""
+    Patch-PnP's layers. With 10, Patch-PnP alone on exact correspondences reaches 29 deg in
+    1,500 iterations; with 1 it is still at 88 (benchmarks/pose_pnp_gt.py)."""
     warmup: int = 500
     """Linear warm-up iterations (from 0.001 x lr)."""
     flat_frac: float = 0.72

@@ -47,6 +47,11 @@ def gdrn_losses(out: dict, batch: dict, points: torch.Tensor, syms: list[torch.T
         "mask_full": (torch.sigmoid(out["full"]) - batch["full"].float()).abs().mean(),
         "region": region.sum() / n_vis,
         "pm": point_matching(R, batch["R"], points, syms),
-        "centroid": (out["site"][:, :2] - batch["site"][:, :2]).abs().mean(),
-        "z": (out["site"][:, 2] - batch["site"][:, 2]).abs().mean(),
+        **site_losses(out["site"], batch["site"]),
     }
+
+
+def site_losses(site: torch.Tensor, site_gt: torch.Tensor) -> dict[str, torch.Tensor]:
+    """L1 on the SITE centre offsets and on the relative depth, site (B,3)."""
+    return {"centroid": (site[:, :2] - site_gt[:, :2]).abs().mean(),
+            "z": (site[:, 2] - site_gt[:, 2]).abs().mean()}

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import RoiDataset, index_instances, load_models
 from sgpose_cli.pose.losses import gdrn_losses, predicted_pose
@@ -156,8 +157,7 @@ class PoseTraining:
                 Rg, tg = batch["R"][b].numpy(), batch["t"][b].numpy()
                 hits.append(add_recall(R[b].numpy(), t[b].numpy(), Rg, tg, m.points,
                                        m.diameter))
-                c = (np.trace(R[b].numpy().T @ Rg) - 1) / 2
-                errs.append(np.degrees(np.arccos(np.clip(c, -1, 1))))
+                errs.append(geodesic_deg(R[b].numpy(), Rg))
         return {"it": self.it, "val_add01": float(np.mean(hits)),
                 "val_rot_deg": float(np.mean(errs))}
 
