@@ -3,10 +3,11 @@ learns when its input (normalised XYZ inside the visible mask, 2D coordinates, o
 regions) is exact, so a slow rotation in full training can be told apart from a head that
 cannot learn. ROIs come from an exported dataset's train_pbr (dynamic zoom-in, no image
 needed), cached once; the held-out ROIs are other instances. Prints the held-out rotation
-error, centre and depth errors along the run, and the same for a head that sees the XYZ with
-noise (uniform, +-noise of the box) as a stand-in for predicted maps.
+error, centre and depth errors along the run for each point-matching weight (GDRNPP's 1 as the
+baseline), with exact XYZ and with noise (uniform, +-noise of the box) as a stand-in for
+predicted maps.
 Run: .venv/bin/python benchmarks/pose_pnp_gt.py --dataset WS/bop/NAME [--rois 2000]
-     [--iterations 1500] [--noise 0,0.1] [--pm-weight W] [--lr LR]
+     [--iterations 1500] [--noise 0,0.1] [--pm-weight 1,10] [--lr LR]
 """
 
 from __future__ import annotations
@@ -97,13 +98,13 @@ def main() -> None:
     ap.add_argument("--val", type=int, default=300)
     ap.add_argument("--iterations", type=int, default=1500)
     ap.add_argument("--noise", default="0,0.1", help="comma-separated XYZ noise levels")
-    ap.add_argument("--pm-weight", type=float, default=None, help="[the lite preset's]")
+    ap.add_argument("--pm-weight", default="1,10",
+                    help="comma-separated point-matching weights (1, GDRNPP's, is the baseline)")
     ap.add_argument("--lr", type=float, default=None, help="[the lite preset's]")
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     cfg = PoseConfig()
-    cfg.pm_weight = cfg.pm_weight if a.pm_weight is None else a.pm_weight
     cfg.lr = cfg.lr if a.lr is None else a.lr
     classes = sorted(read_models_info(a.dataset)[1])
     models = load_models(a.dataset, classes, cfg.regions)
@@ -114,12 +115,14 @@ def main() -> None:
     train_b = roi_cache(ds, order[:a.rois].tolist(), 1)
     val_b = roi_cache(ds, order[a.rois:a.rois + a.val].tolist(), 2)
     print(f"{a.dataset}: {a.rois} training ROIs, {a.val} held out, cached in "
-          f"{time.perf_counter() - t0:.0f} s; lite Patch-PnP, batch {cfg.batch}, lr {cfg.lr}, "
-          f"pm_weight {cfg.pm_weight}")
-    for noise in (float(x) for x in a.noise.split(",")):
+          f"{time.perf_counter() - t0:.0f} s; lite Patch-PnP, batch {cfg.batch}, lr {cfg.lr}")
+    for w, noise in ((float(w), float(x)) for w in a.pm_weight.split(",")
+                     for x in a.noise.split(",")):
+        cfg.pm_weight = w
         t0 = time.perf_counter()
         rows = train(train_b, val_b, models, classes, cfg, a.iterations, noise)
-        print(f"\nXYZ noise +-{noise:.2f} of the box ({time.perf_counter() - t0:.0f} s)")
+        print(f"\npm_weight {w:g}, XYZ noise +-{noise:.2f} of the box "
+              f"({time.perf_counter() - t0:.0f} s)")
         print(f"{'iteration':>10}{'rot deg':>10}{'centre':>10}{'depth mm':>10}")
         for it, r, c, z in rows:
             print(f"{it:>10}{r:>10.1f}{c:>10.3f}{z:>10.1f}")
