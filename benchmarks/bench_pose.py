@@ -1,14 +1,15 @@
 """The whole CAD-free protocol on real LM-O, with the CAD upper baseline in the same run.
 
 Per object: 10 views (`select-views --min-visib 0.9`), `reconstruct --preset cpu`,
-`render-occluded` + `export-bop --include-real`, `train-pose`, `eval --model --oracle-boxes` on
-the remaining real images. The baseline repeats generation, training and evaluation from surfel
-models sampled on the GT meshes (`metrics/cad_surfels.py`) with the same views, seeds and
-settings. Prints per object and mean ADD(S)-0.1d, Proj@5px, MSSD, MSPD for both sources, the
-inference time per instance and the time of every stage. Every stage is a resumable sgpose step,
-so an interrupted run continues where it stopped.
+`render-occluded` + `export-bop --include-real --real-scope all` (the views as real training
+images), `train-pose`, `eval --model --oracle-boxes` on the real images no stage trained on.
+The baseline repeats generation, training and evaluation from surfel models sampled on the GT
+meshes (`metrics/cad_surfels.py`) with the same views, seeds and settings. Prints per object and
+mean ADD(S)-0.1d, Proj@5px, MSSD, MSPD for both sources, the inference time per instance and the
+time of every stage. Every stage is a resumable sgpose step, so an interrupted run continues
+where it stopped.
 Run: .venv/bin/python benchmarks/bench_pose.py --workspace /tmp/bench_pose [--n 2000]
-     [--preset lite] [--iterations N] [--solver patch-pnp,ransac]
+     [--preset lite] [--iterations N] [--solver patch-pnp,ransac] [--real-scope all|free]
      (--quick: the example dataset, tiny preset)
 """
 
@@ -60,7 +61,8 @@ def pipeline(ws: Path, objs: str, dataset: Path, a, times: dict, label: str) -> 
     symmetries = dataset / "models" / "models_info.json"
     t = sg(ws, "render-occluded", "--obj", objs, "--n", str(a.n))
     times[f"{label} render-occluded"] = t["wall_s"]
-    t = sg(ws, "export-bop", "--include-real", "--symmetries", str(symmetries))
+    t = sg(ws, "export-bop", "--include-real", "--real-scope", a.real_scope, "--symmetries",
+           str(symmetries))
     times[f"{label} export-bop"] = t["wall_s"]
     name = Path(t["outputs"]["dataset"]).name
     extra = ["--iterations", str(a.iterations)] if a.iterations else []
@@ -78,8 +80,9 @@ def pipeline(ws: Path, objs: str, dataset: Path, a, times: dict, label: str) -> 
 def table(objs: dict, dataset: Path, a, solver: str, gs: dict, cd: dict, keys: list) -> None:
     """One solver's per-object table, Gaussian (G) beside CAD."""
     print(f"\n{dataset.name} real test images, oracle boxes, {a.preset} preset, {solver}; "
-          f"{gs['instances']} instances (reconstruction views excluded: "
-          f"{gs['excluded_reconstruction_views']})")
+          f"{gs['instances']} instances (targets excluded: reconstruction views "
+          f"{gs['excluded_reconstruction_views']}, real training images "
+          f"{gs['excluded_real_training_images']})")
     print(f"{'object':<10}" + "".join(f"{'G ' + k:>14}{'CAD ' + k:>16}" for k in keys))
     for name, o in objs.items():
         g, c = gs["per_object"].get(str(o), {}), cd["per_object"].get(str(o), {})
@@ -98,6 +101,10 @@ def main() -> None:
     ap.add_argument("--preset", default="lite")
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--solver", default="patch-pnp,ransac", help="comma-separated")
+    ap.add_argument("--real-scope", default="all", choices=["free", "all"],
+                    help="export-bop --real-scope: all puts the 50 views in train_real (on "
+                         "LM-O every image is some object's test image, so free leaves it "
+                         "empty); eval then scores none of them")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     ws, times = a.workspace, {}

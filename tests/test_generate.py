@@ -111,6 +111,29 @@ def test_export_loads_validates_and_is_gdrnpp_and_coco_shaped(run_cli, recon_ws,
         ims = {int(p.stem) for p in (root / "train_real/000001/rgb").iterdir()}
         assert not ims & held
     assert real["images"] + real["dropped_heldout_elsewhere"] >= 1
+    # scope all: every view, another object's held-out images included
+    res = run_cli("-w", ws, "export-bop", "--include-real", "--real-scope", "all", "--name",
+                  "all", "--json")
+    assert res.code == 0, res.err
+    real_all = res.json()["units"][0]["train_real"]
+    chosen = {r["im_id"] for d in views for r in d["selected"]}
+    ims = {int(p.stem) for p in (ws / "bop/all/train_real/000001/rgb").iterdir()}
+    assert ims == chosen and real_all["dropped_heldout_elsewhere"] == 0
+    assert real_all["images"] == len(chosen) > real["images"]
+
+
+def test_real_scopes_keep_what_they_say():
+    from sgpose_cli.generate.real_split import real_images
+    docs = [{"scene_id": 2, "dataset": "/d", "selected": [{"im_id": 1}, {"im_id": 2}],
+             "heldout": [{"im_id": 3}]},
+            {"scene_id": 2, "dataset": "/d", "selected": [{"im_id": 3}, {"im_id": 4}],
+             "heldout": [{"im_id": 1}]}]
+    free, dropped = real_images(docs, "free")
+    assert set(free) == {(2, 2), (2, 4)} and dropped == 2
+    every, dropped = real_images(docs, "all")
+    assert set(every) == {(2, 1), (2, 2), (2, 3), (2, 4)} and dropped == 0
+    with pytest.raises(ValueError):
+        real_images(docs, "some")
 
 
 def test_interrupted_render_resumes_and_keeps_complete_chunks(run_cli, recon_ws, tmp_path,

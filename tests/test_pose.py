@@ -9,6 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import torch
 
 from sgpose_cli.pose.config import pose_preset
 from sgpose_cli.pose.train import PoseTraining
@@ -73,6 +74,21 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
     views = json.loads((ws / "views/obj_000001/views.json").read_text())
     used = {r["im_id"] for r in views["selected"]}
     assert not any(t["obj_id"] == 1 and t["im_id"] in used for t in targets)
+    # a model that trained on a real image: no object is scored on it
+    st = torch.load(ws / "pose/example/model.pt", weights_only=False)
+    assert {tuple(x) for x in st["real_images"]} == _train_real_images(ws / "bop/example")
+    first = (targets[0]["scene_id"], targets[0]["im_id"])
+    st["real_images"] = sorted(set(map(tuple, st["real_images"])) | {first})
+    (tmp_path / "m").mkdir()
+    torch.save(st, tmp_path / "m/model.pt")
+    r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", tmp_path / "m",
+                "--oracle-boxes", "--out", tmp_path / "e4", "--json")
+    assert r.code == 0, r.err
+    n_first = sum((t["scene_id"], t["im_id"]) == first for t in targets)
+    assert r.json()["excluded_real_training_images"] >= n_first > 0
+    kept = json.loads(open(r.json()["targets"]).read())
+    assert not any((t["scene_id"], t["im_id"]) == first for t in kept)
+    assert len(kept) == len(targets) - n_first
     for solver in ("ransac",):
         r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
                     "--oracle-boxes", "--solver", solver, "--out", tmp_path / "e3", "--json")
@@ -101,6 +117,12 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
     r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
                 "--detections", bad)
     assert r.code == 3 and "bad.json" in r.err and "[0]" in r.err
+
+
+def _train_real_images(root) -> set[tuple[int, int]]:
+    """(scene, im_id) of an export's train_real images."""
+    return {(int(sd.name), int(p.stem)) for sd in (root / "train_real").iterdir()
+            for p in (sd / "rgb").iterdir()}
 
 
 def _poses(csv_path: str) -> list[tuple]:

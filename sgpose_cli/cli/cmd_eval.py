@@ -69,8 +69,10 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
     _print_table(doc, label)
     if model_dir is not None:
         click.echo(f"boxes: {doc['boxes']}; solver {doc['solver']}; {doc['instances']} "
-                   f"instances, {doc['ms_per_instance']} ms each; excluded (reconstruction "
-                   f"views): {doc['excluded_reconstruction_views']}; overlays {doc['overlays']}")
+                   f"instances, {doc['ms_per_instance']} ms each; targets excluded: "
+                   f"{doc['excluded_reconstruction_views']} (reconstruction views), "
+                   f"{doc['excluded_real_training_images']} (real training images); "
+                   f"overlays {doc['overlays']}")
 
 
 def _print_table(doc: dict, label: dict[int, str]) -> None:

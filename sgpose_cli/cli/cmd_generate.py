@@ -74,14 +74,17 @@ def render_occluded_cmd(ctx: click.Context, objs, poses, backgrounds, eval_model
               help="A models_info.json-shaped file with the objects' symmetries (they cannot "
                    "be derived without CAD).")
 @click.option("--include-real", is_flag=True,
-              help="Also copy the given reconstruction views as train_real (never a held-out "
-                   "image).")
+              help="Also copy the given reconstruction views as train_real.")
+@click.option("--real-scope", type=click.Choice(["free", "all"]), default="free",
+              show_default=True,
+              help="free: only the views no exported object holds out for testing; all: "
+                   "every view (eval --model then scores none of them, for any object).")
 @click.option("--split", default="train_pbr", show_default=True,
               help="The rendered split to export.")
 @step_options
 @click.pass_context
-def export_bop_cmd(ctx: click.Context, name, symmetries, include_real, split, force, dry_run,
-                   as_json, checksum, wait) -> None:
+def export_bop_cmd(ctx: click.Context, name, symmetries, include_real, real_scope, split, force,
+                   dry_run, as_json, checksum, wait) -> None:
     """Write WORKSPACE/bop/NAME/: the rendered split(s), COCO annotations, GDRNPP xyz crops,
     point-cloud models with models_info.json; then check it."""
     from sgpose_cli.pipeline.export_bop import run_export_bop
@@ -89,6 +92,6 @@ def export_bop_cmd(ctx: click.Context, name, symmetries, include_real, split, fo
     app: AppContext = ctx.obj
     t0 = time.time()
     run = run_export_bop(step_context(app, force, dry_run, checksum, wait), name, symmetries,
-                         include_real, split)
+                         include_real, split, real_scope)
     report(app, "export-bop", run.results, as_json, t0, human=lambda: echo_info(run.results),
            dry_run=dry_run, outputs=run.outputs)

@@ -1,9 +1,10 @@
 """`export-bop --include-real`: the given reconstruction views as a small real training split
-(`train_real`), since the paper mixes real and synthetic images. An image is copied only when
-no exported object holds it out: a view chosen for one object can be another object's test
-image, and test images never enter a training split. Masks are the dataset's; the XYZ maps come
-from the object Gaussian rendered alone at the annotated pose (CAD-free), inside the real
-full mask."""
+(`train_real`), since the paper mixes real and synthetic images. A view chosen for one object
+can be another object's test image. Scope `free` copies only the views no exported object holds
+out; scope `all` copies every view, and `eval --model` then scores none of the images the
+network trained on, for any object (the model file lists them). Masks are the dataset's; the
+XYZ maps come from the object Gaussian rendered alone at the annotated pose (CAD-free), inside
+the real full mask."""
 
 from __future__ import annotations
 
@@ -23,10 +24,18 @@ from sgpose_cli.splat.instances import render_instances
 from sgpose_cli.steps.atomic import atomic_write_bytes
 
 
-def real_images(docs: list[dict]) -> tuple[dict[tuple[int, int], Path], int]:
-    """{(scene, im_id): dataset root} of the given views no exported object holds out, and
-    how many given views were dropped for being another object's held-out image."""
-    held = {(d["scene_id"], r["im_id"]) for d in docs for r in d["heldout"]}
+REAL_SCOPES = ("free", "all")
+
+
+def real_images(docs: list[dict], scope: str = "free"
+                ) -> tuple[dict[tuple[int, int], Path], int]:
+    """{(scene, im_id): dataset root} of the given views to copy (scope `free`: those no
+    exported object holds out; `all`: every one), and how many were dropped for being another
+    object's held-out image."""
+    if scope not in REAL_SCOPES:
+        raise ValueError(f"scope {scope!r} is not one of {REAL_SCOPES}")
+    held = set() if scope == "all" else \
+        {(d["scene_id"], r["im_id"]) for d in docs for r in d["heldout"]}
     keep, dropped = {}, 0
     for d in docs:
         for r in d["selected"]:
@@ -50,9 +59,9 @@ def own_xyz(obj: ObjectGaussian, R: np.ndarray, t: np.ndarray, K: np.ndarray, w:
 
 
 def write_real_split(root: Path, docs: list[dict], objects: dict[int, ObjectGaussian],
-                     split: str = "train_real") -> dict:
+                     scope: str = "free", split: str = "train_real") -> dict:
     """Copy the kept real views with the exported objects' annotations; returns counts."""
-    keep, dropped = real_images(docs)
+    keep, dropped = real_images(docs, scope)
     by_scene: dict[int, list[int]] = {}
     for (sc, im), _ in sorted(keep.items()):
         by_scene.setdefault(sc, []).append(im)
@@ -97,4 +106,5 @@ def write_real_split(root: Path, docs: list[dict], objects: dict[int, ObjectGaus
         io.save_scene_gt(sd / "scene_gt.json", out_gt)
         io.save_scene_camera(sd / "scene_camera.json", out_cam)
         io.save_scene_gt_info(sd / "scene_gt_info.json", out_info)
-    return {"images": n_img, "instances": n_inst, "dropped_heldout_elsewhere": dropped}
+    return {"scope": scope, "images": n_img, "instances": n_inst,
+            "dropped_heldout_elsewhere": dropped}

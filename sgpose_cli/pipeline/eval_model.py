@@ -164,7 +164,7 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
         for t in io.load_targets(tpath):
             wanted.setdefault((t["scene_id"], t["im_id"]), set()).add(t["obj_id"])
     used = used_views(ctx.workspace, model.classes)
-    ests, overlays, times, skipped = [], [], [], 0
+    ests, overlays, times, skipped, trained = [], [], [], 0, 0
     targets = []
     for sc in ds.scene_ids(split):
         scene = load_scene(ds, split, sc, need_info=True)
@@ -172,6 +172,9 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
             want = {g["obj_id"] for g in insts} if wanted is None else \
                 wanted.get((sc, im), set())
             want = {o for o in want if o in model.classes}
+            if (sc, im) in model.real_images:        # trained on: scored for no object
+                trained += len(want)
+                continue
             skipped += sum((sc, im, o) in used for o in want)
             want = {o for o in want if (sc, im, o) not in used}
             if not want:
@@ -190,7 +193,8 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
     overlay_sheet(res_dir / f"{name}_overlays.png", overlays)
     res, doc, label = run_eval(ctx, dataset, csv, split, tfile, None, out)
     extras = {"results": str(csv), "targets": str(tfile), "excluded_reconstruction_views":
-              skipped, "boxes": "oracle (GT bbox_visib)" if dets is None else str(detections),
+              skipped, "excluded_real_training_images": trained,
+              "boxes": "oracle (GT bbox_visib)" if dets is None else str(detections),
               "solver": solver, "instances": len(times),
               "ms_per_instance": round(1000 * float(np.mean(times)), 2) if times else None,
               "overlays": str(res_dir / f"{name}_overlays.png")}

@@ -29,7 +29,8 @@ def split_objects(split_dir: Path) -> list[int]:
 
 
 def run_export_bop(ctx: StepContext, name: str | None = None, symmetries: Path | None = None,
-                   include_real: bool = False, split: str = "train_pbr") -> StepRun:
+                   include_real: bool = False, split: str = "train_pbr",
+                   real_scope: str = "free") -> StepRun:
     """Assemble WORKSPACE/bop/NAME/ from the rendered split and the reconstructions."""
     ws = ctx.workspace
     src = ws / split
@@ -61,7 +62,7 @@ def run_export_bop(ctx: StepContext, name: str | None = None, symmetries: Path |
             real = None
             if include_real and docs:
                 from sgpose_cli.generate.real_split import write_real_split
-                real = write_real_split(tmp, docs, objects)
+                real = write_real_split(tmp, docs, objects, real_scope)
                 if real["images"]:
                     export.write_coco(tmp / "train_real", name, ids)
                     checks["train_real"] = export.check_split(tmp, "train_real",
@@ -71,7 +72,8 @@ def run_export_bop(ctx: StepContext, name: str | None = None, symmetries: Path |
                 "diameters_mm": {str(o): round(v["diameter"], 2) for o, v in info.items()}}
 
     unit = Unit(name, {"split": split, "objects": ids, "symmetries": as_path(symmetries),
-                       "include_real": include_real}, inputs,
+                       "include_real": include_real,
+                       **({"real_scope": real_scope} if include_real else {})}, inputs,
                 [out / "dataset_info.json", out / "models" / "models_info.json"], run)
     results = ctx.engine("export-bop").run([unit])
     return StepRun(results, {"dataset": str(out)})

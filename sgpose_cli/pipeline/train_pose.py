@@ -76,7 +76,8 @@ def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values:
                     f"{cfg.iterations} from {tr.ckpt}")
         tr.train(lambda r: ctx.progress(f"train-pose {root.name}", r["it"], cfg.iterations,
                                         f"loss {r['loss']:.3f}"))
-        save_model(out / "model.pt", tr.net, cfg, classes, tr.models)
+        save_model(out / "model.pt", tr.net, cfg, classes, tr.models,
+                   {(i.scene, i.im_id) for i in tr.real})
         atomic_write_text(out / "config.toml", to_toml("train-pose", dataclasses.asdict(cfg)))
         atomic_write_text(out / "log.json", json.dumps({"train": tr.log, "val": tr.val_log,
                                                         "classes": classes,

@@ -21,24 +21,27 @@ from sgpose_cli.steps.atomic import atomic_write_bytes
 
 @dataclass
 class PoseModel:
-    """A trained network and what inference needs of each class: the object's box (m)."""
+    """A trained network and what inference needs of each class: the object's box (m); and
+    the real images it trained on, (scene, im_id), which an evaluation must not score."""
 
     net: GDRNet
     cfg: PoseConfig
     classes: list[int]
     lo: dict[int, np.ndarray]
     size: dict[int, np.ndarray]
+    real_images: frozenset[tuple[int, int]] = frozenset()
 
 
-def save_model(path: Path, net: GDRNet, cfg: PoseConfig, classes: list[int], models: dict
-               ) -> None:
-    """Write the final model file (weights, config, classes, boxes)."""
+def save_model(path: Path, net: GDRNet, cfg: PoseConfig, classes: list[int], models: dict,
+               real_images: set[tuple[int, int]] = frozenset()) -> None:
+    """Write the final model file (weights, config, classes, boxes, real training images)."""
     import dataclasses
     import io
     buf = io.BytesIO()
     torch.save({"net": net.state_dict(), "cfg": dataclasses.asdict(cfg), "classes": classes,
                 "lo": {o: m.lo for o, m in models.items()},
-                "size": {o: m.size for o, m in models.items()}}, buf)
+                "size": {o: m.size for o, m in models.items()},
+                "real_images": sorted(real_images)}, buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -49,7 +52,8 @@ def load_model(path: Path) -> PoseModel:
     net = GDRNet(net_shape(cfg, len(st["classes"])))
     net.load_state_dict(st["net"])
     net.eval()
-    return PoseModel(net, cfg, st["classes"], st["lo"], st["size"])
+    return PoseModel(net, cfg, st["classes"], st["lo"], st["size"],
+                     frozenset((int(sc), int(im)) for sc, im in st.get("real_images", [])))
 
 
 @torch.no_grad()
