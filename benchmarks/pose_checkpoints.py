@@ -3,8 +3,12 @@ taken while `train-pose` ran) becomes a model beside the final one (WORKSPACE/po
 and is scored with `eval --model --oracle-boxes`, so the curve shows whether more iterations
 would lift the real scores. Prints, per checkpoint, the held-back synthetic validation of the
 log and the mean real ADD(S)-0.1d, Proj@5px, MSSD and MSPD.
+Before the run has a final model (`--preset P --iterations N`: a run still going or stopped),
+each model is built from the export as `train-pose` builds it (the same resolved config, its
+hash checked against the checkpoint's; boxes, and the real images it trained on, which the
+eval then leaves out).
 Run: .venv/bin/python benchmarks/pose_checkpoints.py --workspace WS --dataset WS/lmo
-     --snapshots DIR [--name lmo] [--solver patch-pnp]
+     --snapshots DIR [--name lmo] [--solver patch-pnp] [--preset lite --iterations N]
 """
 
 from __future__ import annotations
@@ -28,6 +32,28 @@ def checkpoint_model(final: dict, ckpt: dict, out_dir: Path) -> None:
     atomic_write_bytes(out_dir / "model.pt", buf.getvalue())
 
 
+def model_fields(ws: Path, name: str, preset: str, iterations: int) -> tuple[dict, str]:
+    """What a final model.pt holds besides its weights, rebuilt from WS/bop/NAME with the
+    config `train-pose --preset P --iterations N` resolves here; and that config's hash."""
+    import dataclasses
+
+    from sgpose_cli.pipeline.train_pose import dataset_classes
+    from sgpose_cli.pose.config import pose_preset
+    from sgpose_cli.pose.data import index_instances, load_models
+    from sgpose_cli.pose.train import config_hash
+    from sgpose_cli.steps.config import resolve_checked
+    root = ws / "bop" / name
+    cfg = resolve_checked("train-pose", pose_preset(preset), {"iterations": iterations}, ws)
+    classes = dataset_classes(root, [])
+    models = load_models(root, classes, cfg.regions, seed=cfg.seed)
+    real = index_instances(root, ["train_real"], classes)
+    return {"cfg": dataclasses.asdict(cfg), "classes": classes,
+            "lo": {o: m.lo for o, m in models.items()},
+            "size": {o: m.size for o, m in models.items()},
+            "real_images": sorted({(i.scene, i.im_id) for i in real})}, \
+        config_hash(cfg, classes)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--workspace", type=Path, required=True)
@@ -35,11 +61,20 @@ def main() -> None:
     ap.add_argument("--snapshots", type=Path, required=True, help="folder of ckpt copies")
     ap.add_argument("--name", default="lmo")
     ap.add_argument("--solver", default="patch-pnp")
+    ap.add_argument("--preset", default=None, help="with --iterations: no final model yet")
+    ap.add_argument("--iterations", type=int, default=None)
     a = ap.parse_args()
-    final = torch.load(a.workspace / "pose" / a.name / "model.pt", weights_only=False)
+    want_hash = None
+    if a.preset is not None:
+        final, want_hash = model_fields(a.workspace, a.name, a.preset, a.iterations)
+    else:
+        final = torch.load(a.workspace / "pose" / a.name / "model.pt", weights_only=False)
     rows = []
     for path in sorted(a.snapshots.glob("*.pt")):
         ckpt = torch.load(path, weights_only=False)
+        if want_hash is not None and ckpt.get("hash") != want_hash:
+            raise SystemExit(f"{path}: trained with another config than --preset "
+                             f"{a.preset} --iterations {a.iterations} resolves here")
         it, val = int(ckpt["it"]), ckpt["val"]
         out = a.workspace / "pose" / f"{a.name}_it{it:06d}"
         checkpoint_model(final, ckpt, out)
