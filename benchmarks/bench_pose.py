@@ -102,9 +102,9 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--solver", default="patch-pnp,ransac", help="comma-separated")
     ap.add_argument("--real-scope", default="all", choices=["free", "all"],
-                    help="export-bop --real-scope: all puts the 50 views in train_real (on "
-                         "LM-O every image is some object's test image, so free leaves it "
-                         "empty); eval then scores none of them")
+                    help="export-bop --real-scope: all puts every reconstruction view in "
+                         "train_real (on LM-O every image is some object's test image, so "
+                         "free leaves it empty); eval then scores none of them")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     ws, times = a.workspace, {}

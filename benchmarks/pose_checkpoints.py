@@ -32,14 +32,14 @@ def checkpoint_model(final: dict, ckpt: dict, out_dir: Path) -> None:
     atomic_write_bytes(out_dir / "model.pt", buf.getvalue())
 
 
-def model_fields(ws: Path, name: str, preset: str, iterations: int) -> tuple[dict, str]:
-    """What a final model.pt holds besides its weights, rebuilt from WS/bop/NAME with the
-    config `train-pose --preset P --iterations N` resolves here; and that config's hash."""
-    import dataclasses
-
+def rebuilt_fields(ws: Path, name: str, preset: str, iterations: int) -> tuple[dict, str]:
+    """A final model.pt's fields besides its weights (`infer.model_fields`), rebuilt from
+    WS/bop/NAME with the config `train-pose --preset P --iterations N` resolves here; and that
+    config's hash."""
     from sgpose_cli.pipeline.train_pose import dataset_classes
     from sgpose_cli.pose.config import pose_preset
     from sgpose_cli.pose.data import index_instances, load_models
+    from sgpose_cli.pose.infer import model_fields
     from sgpose_cli.pose.train import config_hash
     from sgpose_cli.steps.config import resolve_checked
     root = ws / "bop" / name
@@ -47,10 +47,7 @@ def model_fields(ws: Path, name: str, preset: str, iterations: int) -> tuple[dic
     classes = dataset_classes(root, [])
     models = load_models(root, classes, cfg.regions, seed=cfg.seed)
     real = index_instances(root, ["train_real"], classes)
-    return {"cfg": dataclasses.asdict(cfg), "classes": classes,
-            "lo": {o: m.lo for o, m in models.items()},
-            "size": {o: m.size for o, m in models.items()},
-            "real_images": sorted({(i.scene, i.im_id) for i in real})}, \
+    return model_fields(cfg, classes, models, {(i.scene, i.im_id) for i in real}), \
         config_hash(cfg, classes)
 
 
@@ -66,7 +63,7 @@ def main() -> None:
     a = ap.parse_args()
     want_hash = None
     if a.preset is not None:
-        final, want_hash = model_fields(a.workspace, a.name, a.preset, a.iterations)
+        final, want_hash = rebuilt_fields(a.workspace, a.name, a.preset, a.iterations)
     else:
         final = torch.load(a.workspace / "pose" / a.name / "model.pt", weights_only=False)
     rows = []

@@ -32,16 +32,24 @@ class PoseModel:
     real_images: frozenset[tuple[int, int]] = frozenset()
 
 
+def model_fields(cfg: PoseConfig, classes: list[int], models: dict,
+                 real_images: set[tuple[int, int]] = frozenset()) -> dict:
+    """What a model file holds besides the weights: config, classes, boxes (m), real training
+    images (scene, im_id)."""
+    import dataclasses
+    return {"cfg": dataclasses.asdict(cfg), "classes": classes,
+            "lo": {o: m.lo for o, m in models.items()},
+            "size": {o: m.size for o, m in models.items()},
+            "real_images": sorted(real_images)}
+
+
 def save_model(path: Path, net: GDRNet, cfg: PoseConfig, classes: list[int], models: dict,
                real_images: set[tuple[int, int]] = frozenset()) -> None:
-    """Write the final model file (weights, config, classes, boxes, real training images)."""
-    import dataclasses
+    """Write the final model file (weights and model_fields)."""
     import io
     buf = io.BytesIO()
-    torch.save({"net": net.state_dict(), "cfg": dataclasses.asdict(cfg), "classes": classes,
-                "lo": {o: m.lo for o, m in models.items()},
-                "size": {o: m.size for o, m in models.items()},
-                "real_images": sorted(real_images)}, buf)
+    torch.save({"net": net.state_dict(), **model_fields(cfg, classes, models, real_images)},
+               buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
