@@ -85,3 +85,41 @@ def test_batch_equals_reference():
         assert b["te"][i] == pytest.approx(pe.te(a[1], a[3]), rel=1e-12)
         assert b["mssd"][i] == pytest.approx(pe.mssd(*a, p, syms), rel=1e-9)
         assert b["mspd"][i] == pytest.approx(pe.mspd(*a, K, p, syms), rel=1e-9)
+
+
+def _exact_roi(R_gt, t_gt, m=16):
+    """forward_roi-like outputs that are exact: pixels of a 16x16 ROI, the model points seen
+    there on a tilted plane through the object, the GT pose."""
+    us, vs = np.meshgrid(np.linspace(280, 360, m), np.linspace(200, 280, m))
+    uv = np.stack([us, vs], -1)
+    rays = np.concatenate([uv, np.ones((m, m, 1))], -1) @ np.linalg.inv(K).T
+    depth = t_gt[2] + 0.05 * (rays[..., 0] - rays[..., 0].mean())     # m, a tilted plane
+    P = rays * (depth / rays[..., 2])[..., None]
+    xyz = (P - t_gt) @ R_gt                                             # camera -> model
+    return {"vis": np.ones((m, m)), "xyz": xyz, "uv": uv, "R": R_gt.copy(), "t": t_gt.copy()}
+
+
+def test_roi_diagnostics_against_known_errors():
+    from sgpose_cli.metrics.pose_diagnostics import roi_diagnostics
+    R_gt = axis_angle_matrix(0.7, [1.0, 2.0, 0.5])
+    t_gt = np.array([0.02, -0.01, 0.8])
+    syms = np.stack([np.eye(3), axis_angle_matrix(np.pi, [0, 0, 1.0])])
+    f = _exact_roi(R_gt, t_gt)
+    gt = np.ones((16, 16), bool)
+    d = roi_diagnostics(f, gt, K, R_gt, t_gt, syms[:1])
+    assert d["mask_iou"] == 1.0 and d["corr_px"] < 1e-9 and d["rot_deg"] < 1e-6
+    assert d["rot_ransac_deg"] < 0.01 and d["centre_px"] < 1e-9 and d["depth_mm"] < 1e-9
+    f2 = dict(f, uv=f["uv"] + [3.0, 4.0], t=t_gt + [0.0, 0.0, 0.02],
+              R=R_gt @ axis_angle_matrix(np.radians(30), [0, 1.0, 0]))
+    f2["vis"] = f["vis"].copy()
+    f2["vis"][:, 8:] = 0                                                # half the GT mask
+    d = roi_diagnostics(f2, gt, K, R_gt, t_gt, syms[:1])
+    assert d["mask_iou"] == pytest.approx(0.5) and d["corr_px"] == pytest.approx(5.0)
+    assert d["rot_deg"] == pytest.approx(30.0) and d["depth_mm"] == pytest.approx(20.0)
+    o = K @ t_gt
+    o2 = K @ (t_gt + [0, 0, 0.02])
+    assert d["centre_px"] == pytest.approx(np.linalg.norm(o[:2] / o[2] - o2[:2] / o2[2]))
+    flipped = dict(f, R=R_gt @ syms[1])          # the symmetric twin is no error
+    assert roi_diagnostics(flipped, gt, K, R_gt, t_gt, syms[:1])["rot_deg"] == \
+        pytest.approx(180.0)
+    assert roi_diagnostics(flipped, gt, K, R_gt, t_gt, syms)["rot_deg"] < 1e-6

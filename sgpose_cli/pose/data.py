@@ -35,6 +35,7 @@ class Instance:
     t: np.ndarray          # (3,) m
     K: np.ndarray          # (3,3)
     bbox_obj: np.ndarray   # x, y, w, h (amodal)
+    bbox_visib: np.ndarray  # x, y, w, h of the visible mask (the oracle box at test)
 
 
 @dataclass
@@ -114,7 +115,8 @@ def index_instances(root: Path, splits: list[str], obj_ids: list[int] | None = N
                     out.append(Instance(split, int(scene.name), im_id, k, g["obj_id"],
                                         g["cam_R_m2c"], g["cam_t_m2c"].reshape(3) / 1000.0,
                                         cams[im_id]["cam_K"],
-                                        np.asarray(e["bbox_obj"], float)))
+                                        np.asarray(e["bbox_obj"], float),
+                                        np.asarray(e["bbox_visib"], float)))
     return out
 
 

@@ -65,36 +65,44 @@ def load_model(path: Path) -> PoseModel:
 
 
 @torch.no_grad()
+def forward_roi(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
+                bbox_xywh: np.ndarray) -> dict[str, np.ndarray]:
+    """The network's reading of one box: vis (M,M) visible-mask probability, xyz (M,M,3) model
+    points (m), uv (M,M,2) their pixels in the image, and the Patch-PnP pose R (3,3), t (3,) m;
+    M = in_res / 4. img (H,W,3) float32 RGB in [0, 1]."""
+    h, w = img.shape[:2]
+    cfg = model.cfg
+    c, s = pg.roi_box(bbox_xywh, (w, h), None)
+    out_r = cfg.in_res // 4
+    roi = pg.crop(img, c, s, cfg.in_res).transpose(2, 0, 1)
+    c2d = pg.crop(coord2d(w, h), c, s, out_r, nearest=True)
+    cls = torch.as_tensor([model.classes.index(obj_id)])
+    out = model.net(torch.as_tensor(roi)[None], torch.as_tensor(c2d.transpose(2, 0, 1))[None],
+                    cls)
+    box_wh = np.maximum(np.asarray(bbox_xywh[2:], float), 1.0)
+    t = pg.site_decode(out["site"], torch.as_tensor(K[None]), torch.as_tensor(c[None]),
+                       torch.as_tensor(box_wh[None]), torch.as_tensor([out_r / s]))
+    R = pg.allo_to_ego(pg.rot6d_to_matrix(out["rot6d"].double()), t.double())[0].numpy()
+    xyz = torch.sigmoid(out["xyz"][0]).numpy().transpose(1, 2, 0) * model.size[obj_id] + \
+        model.lo[obj_id]
+    return {"vis": torch.sigmoid(out["vis"][0]).numpy(), "xyz": xyz,
+            "uv": c2d * np.array([w, h]), "R": R, "t": t[0].numpy(), "center": c, "scale": s}
+
+
 def estimate(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
              bbox_xywh: np.ndarray, solver: str = "patch-pnp") -> dict:
     """Pose of one instance: {R, t (mm), score, time_s}; img (H,W,3) RGB, uint8 or float32
     in [0, 1] (convert once per image when it has several instances)."""
     t0 = time.perf_counter()
-    h, w = img.shape[:2]
-    cfg = model.cfg
-    c, s = pg.roi_box(bbox_xywh, (w, h), None)
-    out_r = cfg.in_res // 4
     if img.dtype == np.uint8:
         img = img.astype(np.float32) / 255.0
-    roi = pg.crop(img, c, s, cfg.in_res).transpose(2, 0, 1)
-    c2d = pg.crop(coord2d(w, h), c, s, out_r, nearest=True).transpose(2, 0, 1)
-    cls = torch.as_tensor([model.classes.index(obj_id)])
-    out = model.net(torch.as_tensor(roi)[None], torch.as_tensor(c2d)[None], cls)
-    vis = torch.sigmoid(out["vis"][0]).numpy()
+    f = forward_roi(model, img, K, obj_id, bbox_xywh)
+    vis, R, t = f["vis"], f["R"], f["t"]
     score = float(vis[vis > 0.5].mean()) if (vis > 0.5).any() else float(vis.max())
-    ratio = out_r / s
-    box_wh = np.maximum(np.asarray(bbox_xywh[2:], float), 1.0)
-    t = pg.site_decode(out["site"], torch.as_tensor(K[None]), torch.as_tensor(c[None]),
-                       torch.as_tensor(box_wh[None]), torch.as_tensor([ratio]))
-    R = pg.allo_to_ego(pg.rot6d_to_matrix(out["rot6d"].double()), t.double())[0].numpy()
-    t = t[0].numpy()
     if solver == "ransac":
-        xyz = torch.sigmoid(out["xyz"][0]).numpy().transpose(1, 2, 0) * model.size[obj_id] + \
-            model.lo[obj_id]
-        uv = c2d.transpose(1, 2, 0) * np.array([w, h])
         sel = vis > 0.5
         if sel.sum() >= 6:
-            Rr, tr, n = pg.pnp_ransac(xyz[sel], uv[sel], K)
+            Rr, tr, n = pg.pnp_ransac(f["xyz"][sel], f["uv"][sel], K)
             if n >= 4:
                 R, t = Rr, tr
     return {"R": R, "t": np.asarray(t, float) * 1000.0, "score": score,

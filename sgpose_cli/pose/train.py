@@ -55,6 +55,13 @@ def add_recall(R_pred: np.ndarray, t_pred: np.ndarray, R: np.ndarray, t: np.ndar
     return bool(d < 0.1 * diameter)
 
 
+def split_val(instances: list, cfg: PoseConfig) -> tuple[list, list]:
+    """(training, held-back validation) instances: a val_frac share drawn with the seed."""
+    order = np.random.default_rng(cfg.seed).permutation(len(instances))
+    n_val = int(round(cfg.val_frac * len(instances)))
+    return [instances[i] for i in order[n_val:]], [instances[i] for i in order[:n_val]]
+
+
 class PoseTraining:
     """The state of one training run: data, network, optimiser, iteration and log."""
 
@@ -69,10 +76,7 @@ class PoseTraining:
         if not syn:
             raise InvalidInputError(self.root / "train_pbr", f"no usable instance of "
                                                              f"{classes}")
-        order = np.random.default_rng(cfg.seed).permutation(len(syn))
-        n_val = int(round(cfg.val_frac * len(syn)))
-        self.val = [syn[i] for i in order[:n_val]]
-        self.syn = [syn[i] for i in order[n_val:]]
+        self.syn, self.val = split_val(syn, cfg)
         self.real = index_instances(self.root, ["train_real"], classes)
         mk = lambda items, aug: RoiDataset(self.root, items, self.models, classes,  # noqa: E731
                                            cfg.in_res, aug, cfg.bg_prob, cfg.colour_prob)

@@ -1,0 +1,49 @@
+"""Where a pose network's estimate goes wrong, from one ROI's network outputs and the GT pose
+and visible mask (no mesh): the mask, the dense correspondences, the rotation, the centre and
+the depth, each on its own."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sgpose_cli.geometry.rotations import geodesic_deg
+from sgpose_cli.pose.geometry import pnp_ransac
+
+DIAGNOSTICS = ("mask_iou", "corr_px", "rot_deg", "rot_ransac_deg", "centre_px", "depth_mm")
+
+
+def project(K: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """(N,2) pixels of camera points P (N,3) (m or mm alike)."""
+    q = P @ K.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def sym_rot_err(R: np.ndarray, R_gt: np.ndarray, syms: np.ndarray) -> float:
+    """Least rotation error (deg) of R against R_gt S over the symmetries S (S,3,3)."""
+    return min(geodesic_deg(R, R_gt @ S) for S in syms)
+
+
+def roi_diagnostics(f: dict, gt_vis: np.ndarray, K: np.ndarray, R_gt: np.ndarray,
+                    t_gt: np.ndarray, syms: np.ndarray) -> dict[str, float]:
+    """DIAGNOSTICS of one ROI; f: `pose.infer.forward_roi`'s dict (vis (M,M), xyz (M,M,3) m,
+    uv (M,M,2) px, R, t m), gt_vis (M,M) bool the GT visible mask in the same ROI, t_gt (3,) m.
+    mask_iou of vis > 0.5; corr_px the median distance between each predicted pixel and its
+    predicted model point projected with the GT pose, inside both masks; rot_deg (Patch-PnP)
+    and rot_ransac_deg (PnP-RANSAC on those correspondences, nan below 6 or without 4 inliers)
+    least over the symmetries; centre_px between the projected translations; depth_mm."""
+    pred = f["vis"] > 0.5
+    union = int((pred | gt_vis).sum())
+    both = pred & gt_vis
+    out = {"mask_iou": float(both.sum() / union) if union else float("nan"),
+           "corr_px": float("nan"), "rot_deg": sym_rot_err(f["R"], R_gt, syms),
+           "rot_ransac_deg": float("nan"),
+           "centre_px": float(np.linalg.norm(project(K, f["t"][None]) - project(K, t_gt[None]))),
+           "depth_mm": float(abs(f["t"][2] - t_gt[2]) * 1000.0)}
+    if both.sum() >= 6:
+        xyz, uv = f["xyz"][both], f["uv"][both]
+        out["corr_px"] = float(np.median(np.linalg.norm(project(K, xyz @ R_gt.T + t_gt) - uv,
+                                                        axis=1)))
+        R, _, n = pnp_ransac(xyz, uv, K)
+        if n >= 4:
+            out["rot_ransac_deg"] = sym_rot_err(R, R_gt, syms)
+    return out
