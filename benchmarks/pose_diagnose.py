@@ -44,23 +44,23 @@ def instance_metrics(model: PoseModel, img: np.ndarray, vis_gt: np.ndarray, it,
 
 def diagnose(model: PoseModel, root: Path, items: list, syms: dict) -> dict[int, dict]:
     """Per object: the medians over its instances of each diagnostic, and the count."""
-    ds, rows, cache = io.BopDataset(root), {}, {}
+    ds, rows, key, img = io.BopDataset(root), {}, None, None
     for it in sorted(items, key=lambda i: (i.split, i.scene, i.im_id)):
-        key = (it.split, it.scene, it.im_id)
-        if key not in cache:
-            cache = {key: io.read_image(ds.rgb_path(*key)).astype(np.float32) / 255.0}
-        mpath = root / it.split / f"{it.scene:06d}" / "mask_visib" / \
-            f"{it.im_id:06d}_{it.gt_id:06d}.png"
-        r = instance_metrics(model, cache[key], io.read_mask(mpath), it, syms[it.obj_id])
-        rows.setdefault(it.obj_id, []).append(r)
-    return {o: {"n": len(rs), **{k: median([r[k] for r in rs]) for k in KEYS}}
+        if key != (it.split, it.scene, it.im_id):          # each image read once
+            key = (it.split, it.scene, it.im_id)
+            img = io.read_image(ds.rgb_path(*key)).astype(np.float32) / 255.0
+        vis = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id, visib=True))
+        rows.setdefault(it.obj_id, []).append(instance_metrics(model, img, vis, it,
+                                                               syms[it.obj_id]))
+    return {o: {"n": len(rs), **{k: finite_stat(np.median, [r[k] for r in rs]) for k in KEYS}}
             for o, rs in rows.items()}
 
 
-def median(v: list[float]) -> float:
-    """Median of the finite values (nan when none is: no ROI had 6 shared mask pixels)."""
+def finite_stat(fn, v: list[float]) -> float:
+    """fn (np.median, np.mean) of the finite values; nan when none is (no ROI had 6 pixels
+    in both masks)."""
     v = [x for x in v if np.isfinite(x)]
-    return float(np.median(v)) if v else float("nan")
+    return float(fn(v)) if v else float("nan")
 
 
 def print_table(label: str, per_obj: dict[int, dict]) -> None:
@@ -70,13 +70,8 @@ def print_table(label: str, per_obj: dict[int, dict]) -> None:
     for o, d in sorted(per_obj.items()):
         print(f"{obj_unit(o):<12}{d['n']:>5}" + "".join(f"{d[k]:>16.2f}" for k in KEYS))
     print(f"{'mean':<12}{sum(d['n'] for d in per_obj.values()):>5}" +
-          "".join(f"{median_mean([d[k] for d in per_obj.values()]):>16.2f}" for k in KEYS))
-
-
-def median_mean(v: list[float]) -> float:
-    """Mean of the finite per-object medians."""
-    v = [x for x in v if np.isfinite(x)]
-    return float(np.mean(v)) if v else float("nan")
+          "".join(f"{finite_stat(np.mean, [d[k] for d in per_obj.values()]):>16.2f}"
+                  for k in KEYS))
 
 
 def subsample(items: list, n: int, seed: int = 0) -> list:

@@ -6,21 +6,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from sgpose_cli.geometry.camera import project_pts
 from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose.geometry import pnp_ransac
 
 DIAGNOSTICS = ("mask_iou", "corr_px", "rot_deg", "rot_ransac_deg", "centre_px", "depth_mm")
 
 
-def project(K: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """(N,2) pixels of camera points P (N,3) (m or mm alike)."""
-    q = P @ K.T
-    return q[:, :2] / q[:, 2:3]
-
-
 def sym_rot_err(R: np.ndarray, R_gt: np.ndarray, syms: np.ndarray) -> float:
     """Least rotation error (deg) of R against R_gt S over the symmetries S (S,3,3)."""
     return min(geodesic_deg(R, R_gt @ S) for S in syms)
+
+
+def centre(K: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(2,) pixel of the model origin at translation t (3,)."""
+    return project_pts(np.zeros((1, 3)), K, np.eye(3), t)[0]
 
 
 def roi_diagnostics(f: dict, gt_vis: np.ndarray, K: np.ndarray, R_gt: np.ndarray,
@@ -37,11 +37,11 @@ def roi_diagnostics(f: dict, gt_vis: np.ndarray, K: np.ndarray, R_gt: np.ndarray
     out = {"mask_iou": float(both.sum() / union) if union else float("nan"),
            "corr_px": float("nan"), "rot_deg": sym_rot_err(f["R"], R_gt, syms),
            "rot_ransac_deg": float("nan"),
-           "centre_px": float(np.linalg.norm(project(K, f["t"][None]) - project(K, t_gt[None]))),
+           "centre_px": float(np.linalg.norm(centre(K, f["t"]) - centre(K, t_gt))),
            "depth_mm": float(abs(f["t"][2] - t_gt[2]) * 1000.0)}
     if both.sum() >= 6:
         xyz, uv = f["xyz"][both], f["uv"][both]
-        out["corr_px"] = float(np.median(np.linalg.norm(project(K, xyz @ R_gt.T + t_gt) - uv,
+        out["corr_px"] = float(np.median(np.linalg.norm(project_pts(xyz, K, R_gt, t_gt) - uv,
                                                         axis=1)))
         R, _, n = pnp_ransac(xyz, uv, K)
         if n >= 4:
