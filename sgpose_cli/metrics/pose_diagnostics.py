@@ -15,7 +15,7 @@ DIAGNOSTICS = ("mask_iou", "corr_px", "rot_deg", "rot_ransac_deg", "centre_px", 
 
 def sym_rot_err(R: np.ndarray, R_gt: np.ndarray, syms: np.ndarray) -> float:
     """Least rotation error (deg) of R against R_gt S over the symmetries S (S,3,3)."""
-    return min(geodesic_deg(R, R_gt @ S) for S in syms)
+    return float(geodesic_deg(R, R_gt @ syms).min())       # broadcasts over the S axis
 
 
 def centre(K: np.ndarray, t: np.ndarray) -> np.ndarray:
