@@ -25,9 +25,9 @@ from _common import REPO, peak_rss_mib
 
 from sgpose_cli.generate.compose import render_frame
 from sgpose_cli.generate.config import GenerateConfig
-from sgpose_cli.generate.objects import load_object
 from sgpose_cli.generate.writer import write_tables
-from sgpose_cli.pipeline.render_occluded import STAGES, SceneSource, render_images
+from sgpose_cli.pipeline.render_occluded import STAGES, SceneSource, chunk_files, render_images
+from sgpose_cli.splat.object_gaussian import load_object
 
 
 def sg(ws: Path, *args: str) -> None:
@@ -63,27 +63,22 @@ def specs_of(source: SceneSource, seed: tuple[int, ...], n: int) -> list:
 def run_fast(source: SceneSource, seed: tuple[int, ...], n: int, out: Path) -> dict:
     """End to end as render-occluded runs a chunk (`render_images`: layout, background,
     render, masks, XYZ, then encode + write on the writer thread); per-stage seconds."""
-    tables: dict = {"gt": {}, "camera": {}, "info": {}}
+    files = chunk_files(source.cfg, out, out / "xyz")
     t0 = time.perf_counter()
-    st = render_images(source.cfg, source, 0, n, seed, None, out, out / "xyz", tables)
-    write_tables(out, tables)
+    st = render_images(source, 0, n, seed, files)
+    write_tables(files)
     return {**st, "total_s": time.perf_counter() - t0, "surfels": st["surfels"] / n,
             "pairs": st["pairs"] / n}
 
 
 def run_reference(objects, specs) -> float:
     """Seconds per scene of the PyTorch reference path (render only)."""
-    import sgpose_cli.generate.compose as comp
     from sgpose_cli.splat.instances import render_instances_reference
-    orig = comp.render_instances
-    comp.render_instances = render_instances_reference
-    try:
-        t0 = time.perf_counter()
-        for spec, rng in specs:
-            render_frame(spec, objects, rng, np.zeros((spec.height, spec.width, 3), np.uint8))
-        return (time.perf_counter() - t0) / len(specs)
-    finally:
-        comp.render_instances = orig
+    t0 = time.perf_counter()
+    for spec, rng in specs:
+        render_frame(spec, objects, rng, np.zeros((spec.height, spec.width, 3), np.uint8),
+                     renderer=render_instances_reference)
+    return (time.perf_counter() - t0) / len(specs)
 
 
 def run_meshes(models_dir: Path, specs) -> float:

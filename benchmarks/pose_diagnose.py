@@ -27,8 +27,9 @@ from sgpose_cli.bop import io
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.metrics.pose_diagnostics import DIAGNOSTICS as KEYS, roi_diagnostics
 from sgpose_cli.pipeline.eval_model import used_views
-from sgpose_cli.pose import geometry as pg
-from sgpose_cli.pose.data import index_instances, symmetry_rotations
+from sgpose_cli.geometry import roi as groi
+from sgpose_cli.geometry.symmetry import symmetry_rotations
+from sgpose_cli.pose.data import index_instances
 from sgpose_cli.pose.infer import PoseModel, forward_roi, load_model
 from sgpose_cli.pose.train import split_val
 
@@ -38,7 +39,7 @@ def instance_metrics(model: PoseModel, img: np.ndarray, vis_gt: np.ndarray, it,
     """The diagnostics of one instance, its GT visible box as the ROI."""
     f = forward_roi(model, img, it.K, it.obj_id, it.bbox_visib)
     m = model.cfg.in_res // 4
-    gt = pg.crop(vis_gt.astype(np.uint8), f["center"], f["scale"], m, nearest=True) > 0
+    gt = groi.crop(vis_gt.astype(np.uint8), f["center"], f["scale"], m, nearest=True) > 0
     return roi_diagnostics(f, gt, it.K, it.R, it.t, syms)
 
 

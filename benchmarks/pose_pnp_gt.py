@@ -13,6 +13,7 @@ Run: .venv/bin/python benchmarks/pose_pnp_gt.py --dataset WS/bop/NAME [--rois 20
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -24,45 +25,40 @@ import torch.nn.functional as F
 
 from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose.config import PoseConfig
-from sgpose_cli.pose.data import RoiDataset, index_instances, load_models, read_models_info
+from sgpose_cli.pose.data import (RoiBatch, RoiDataset, index_instances, load_models,
+                                  read_models_info)
 from sgpose_cli.pose.losses import point_matching, predicted_pose, site_losses
 from sgpose_cli.pose.net import PatchPnP
 
-KEYS = ("xyz", "coord2d", "vis", "region", "cls", "R", "t", "K", "center", "box_wh", "ratio",
-        "site")
 
-
-def roi_cache(ds: RoiDataset, idx: list[int], seed: int) -> dict[str, torch.Tensor]:
-    """The targets of ROIs idx (one zoom-in each) stacked as tensors."""
+def roi_cache(ds: RoiDataset, idx: list[int], seed: int) -> RoiBatch:
+    """The targets of ROIs idx (one zoom-in each) stacked as tensors, without the images
+    (Patch-PnP alone never sees them; they would fill the memory)."""
     rng = np.random.default_rng(seed)
-    ss = [ds.sample(i, rng) for i in idx]
-    out = {}
-    for k in KEYS:
-        a = np.stack([s[k] for s in ss])
-        out[k] = torch.as_tensor(a if a.dtype.kind in "bi" else a.astype(np.float32))
-    return out
+    no_img = np.zeros(0, np.float32)
+    return RoiBatch.stack([dataclasses.replace(ds.sample(i, rng), roi=no_img) for i in idx])
 
 
-def pnp_input(b: dict, regions: int, noise: float, gen: torch.Generator) -> tuple:
+def pnp_input(b: RoiBatch, regions: int, noise: float, gen: torch.Generator) -> tuple:
     """(xyz, coord2d, region logits) as Patch-PnP sees them, from exact targets."""
-    vis = b["vis"][:, None].float()
-    xyz = b["xyz"]
+    vis = b.gt_vis[:, None].float()
+    xyz = b.gt_xyz
     if noise > 0:
         xyz = xyz + noise * (2 * torch.rand(xyz.shape, generator=gen) - 1)
-    logits = 10.0 * F.one_hot(b["region"], regions + 1).permute(0, 3, 1, 2).float()
-    return xyz * vis, b["coord2d"], logits
+    logits = 10.0 * F.one_hot(b.gt_region, regions + 1).permute(0, 3, 1, 2).float()
+    return xyz * vis, b.coord2d, logits
 
 
-def errors(out: dict, b: dict) -> tuple[float, float, float]:
+def errors(out: dict, b: RoiBatch) -> tuple[float, float, float]:
     """Mean rotation (deg), centre (px of the box) and depth (mm) errors of a batch."""
     R, t = predicted_pose(out, b)
-    rot = geodesic_deg(R.numpy(), b["R"].numpy()).mean()
-    dc = (out["site"][:, :2] - b["site"][:, :2]).abs().mean()
-    dz = 1000 * (t[:, 2] - b["t"][:, 2]).abs().mean()
+    rot = geodesic_deg(R.numpy(), b.gt_R.numpy()).mean()
+    dc = (out["out_site"][:, :2] - b.gt_site[:, :2]).abs().mean()
+    dz = 1000 * (t[:, 2] - b.gt_t[:, 2]).abs().mean()
     return float(rot), float(dc), float(dz)
 
 
-def train(train_b: dict, val_b: dict, models: dict, classes: list[int], cfg: PoseConfig,
+def train(train_b: RoiBatch, val_b: RoiBatch, models: dict, classes: list[int], cfg: PoseConfig,
           iterations: int, noise: float, seed: int = 0) -> list[tuple]:
     """Train a fresh Patch-PnP on the cached ROIs; returns (it, rot, centre, depth) rows."""
     torch.manual_seed(seed)
@@ -71,23 +67,23 @@ def train(train_b: dict, val_b: dict, models: dict, classes: list[int], cfg: Pos
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     pts = {o: torch.as_tensor(m.points, dtype=torch.float32) for o, m in models.items()}
     syms = {o: torch.as_tensor(m.symmetries, dtype=torch.float32) for o, m in models.items()}
-    n, rows = len(train_b["cls"]), []
+    n, rows = len(train_b), []
     for it in range(1, iterations + 1):
         sel = torch.randint(0, n, (cfg.batch,), generator=gen)
-        b = {k: v[sel] for k, v in train_b.items()}
+        b = train_b.select(sel)
         rot6d, site = net(*pnp_input(b, cfg.regions, noise, gen))
-        objs = [classes[c] for c in b["cls"].tolist()]
-        R, _ = predicted_pose({"rot6d": rot6d, "site": site}, b)
-        pm = point_matching(R, b["R"], torch.stack([pts[o] for o in objs]),
+        objs = [classes[c] for c in b.cls.tolist()]
+        R, _ = predicted_pose({"out_rot6d": rot6d, "out_site": site}, b)
+        pm = point_matching(R, b.gt_R, torch.stack([pts[o] for o in objs]),
                             [syms[o] for o in objs])
-        loss = cfg.pm_weight * pm + sum(site_losses(site, b["site"]).values())
+        loss = cfg.pm_weight * pm + sum(site_losses(site, b.gt_site).values())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         if it % max(1, iterations // 6) == 0 or it == iterations:
             with torch.no_grad():
                 rot6d, site = net(*pnp_input(val_b, cfg.regions, noise, gen))
-                rows.append((it, *errors({"rot6d": rot6d, "site": site}, val_b)))
+                rows.append((it, *errors({"out_rot6d": rot6d, "out_site": site}, val_b)))
     return rows
 
 

@@ -113,6 +113,43 @@ def test_the_check_catches_a_direct_a_transitive_and_a_loader_use():
     assert nm == {"load_ply"}
 
 
+# The library's layers: data flows dataset -> views -> object Gaussian -> training data -> pose
+# model -> results, so a package never reaches (directly or through a helper) one above it;
+# `pipeline/` and `cli/` sit above every library package.
+STEP_LAYERS = ("sgpose_cli.pipeline", "sgpose_cli.cli")
+NEVER_REACHES = {
+    "geometry": ("bop", "splat", "recon", "views", "generate", "pose", "metrics"),
+    "bop": ("splat", "recon", "views", "generate", "pose", "metrics"),
+    "splat": ("recon", "views", "generate", "pose", "metrics"),
+    "generate": ("pose", "recon", "metrics"),
+    "pose": ("generate", "recon", "views", "metrics"),
+}
+
+
+def layer_violations(graph: dict[str, set[str]]) -> list[str]:
+    out = []
+    for mod in sorted(graph):
+        pkg = mod.split(".")[1] if mod.count(".") else ""
+        if pkg in ("pipeline", "cli") or mod.count(".") == 0:
+            continue
+        above = STEP_LAYERS + tuple(f"sgpose_cli.{p}" for p in NEVER_REACHES.get(pkg, ()))
+        bad = sorted(m for m in reachable(graph, mod) if m.startswith(above))
+        if bad:
+            out.append(f"{mod} reaches {bad[0]}")
+    return out
+
+
+def test_library_packages_never_reach_a_layer_above():
+    """pose/ trains on the export alone (never generate/'s internals), generate/ and pose/ share
+    the object Gaussian through splat/, and no library module reaches pipeline/ or cli/."""
+    graph, _ = import_graph()
+    assert layer_violations(graph) == []
+    g = {k: set(v) for k, v in graph.items()}
+    g["sgpose_cli.pose.data"].add("sgpose_cli.generate.export")
+    assert any(v.startswith("sgpose_cli.pose.data reaches sgpose_cli.generate.")
+               for v in layer_violations(g))
+
+
 def test_functions_stay_short_outside_the_numba_kernels():
     """House rule: no function over 60 lines, except compiled numba kernels (one loop each)."""
     long = []

@@ -5,8 +5,8 @@ import numpy as np
 
 from sgpose_cli.bop.gt_info import gt_info_entry, gt_info_from_counts
 from sgpose_cli.generate.instance_masks import instance_masks
-from sgpose_cli.generate.writer import xyz_crop
-from sgpose_cli.geometry.camera import bbox_from_mask
+from sgpose_cli.bop import xyz_crop
+from sgpose_cli.geometry.camera import bbox_from_mask, xyxy_to_xywh
 
 
 def _box(mask: np.ndarray) -> list[int]:
@@ -36,16 +36,16 @@ def test_instance_masks_match_numpy():
         assert s["n_visib"] == vis.sum() and s["n_full"] == full.sum()
         assert s["n_valid"] == (full & fg & (depth > 0)).sum()
         assert s["box_visib"] == _box(vis) and s["box_full"] == _box(full)
+        assert np.array_equal(m["visib"][i], vis)
         e = gt_info_entry(int(full.sum()), bbox_from_mask(full), full, vis,
                           valid=np.where(fg, depth, 0) > 0)
-        bv = s["box_visib"]
-        xywh = bv if bv[0] < 0 else [bv[0], bv[1], bv[2] - bv[0], bv[3] - bv[1]]
         assert gt_info_from_counts(s["n_full"], bbox_from_mask(full), s["n_visib"],
-                                   s["n_valid"], xywh) == e
+                                   s["n_valid"], xyxy_to_xywh(s["box_visib"])) == e
     assert m["stats"][3]["n_visib"] == 0 and m["stats"][3]["box_visib"] == [-1] * 4
     # the writer's crop from a known box equals the one it finds from the mask
     xyz = rng.normal(size=(H, W, 3)).astype(np.float32)
-    a, b = xyz_crop(xyz, m["full"][0], m["stats"][0]["box_full"]), xyz_crop(xyz, m["full"][0])
+    a = xyz_crop.encode(xyz, m["full"][0], m["stats"][0]["box_full"])
+    b = xyz_crop.encode(xyz, m["full"][0])
     assert a["xyxy"] == b["xyxy"] and np.array_equal(a["xyz_crop"], b["xyz_crop"])
 
 

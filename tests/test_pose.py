@@ -50,6 +50,18 @@ def test_checkpoint_resumes_to_the_same_next_loss(example_export, tmp_path):
     assert [r["loss"] for r in t2.log] == [r["loss"] for r in ref.log]
 
 
+def test_a_checkpoint_of_another_config_is_kept_aside(example_export, tmp_path):
+    root = example_export / "bop/example"
+    PoseTraining(root, tmp_path / "c", _cfg(iterations=5, checkpoint_every=5), [1, 2]).train()
+    ckpt = tmp_path / "c/ckpt/last.pt"
+    old = ckpt.read_bytes()
+    tr = PoseTraining(root, tmp_path / "c", _cfg(iterations=6, checkpoint_every=5), [1, 2])
+    assert tr.resumed_at == 0 and tr.set_aside is not None and not ckpt.exists()
+    assert tr.set_aside.parent == ckpt.parent and tr.set_aside.read_bytes() == old
+    tr.train()
+    assert ckpt.is_file() and tr.set_aside.read_bytes() == old      # the new run's own save
+
+
 def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_root,
                                                tmp_path):
     ws = tmp_path / "ws"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from sgpose_cli.geometry import roi as groi
 from sgpose_cli.geometry.rotations import random_rotation
 from sgpose_cli.pose import geometry as pg
 
@@ -59,11 +60,11 @@ def test_site_round_trip():
 def test_roi_crop_maps_the_box_centre_to_the_crop_centre():
     c, s = pg.roi_box(np.array([100, 50, 80, 40]), (640, 480), None)
     assert np.allclose(c, [140, 70]) and s == 120
-    M = pg.crop_matrix(c, s, 64)
+    M = groi.crop_matrix(c, s, 64)
     assert np.allclose(M @ [140, 70, 1], [32, 32]) and np.allclose(M @ [80, 10, 1], [0, 0])
     img = np.zeros((480, 640), np.uint8)
     img[60:80, 130:150] = 1
-    roi = pg.crop(img, c, s, 64, nearest=True)
+    roi = groi.crop(img, c, s, 64, nearest=True)
     ys, xs = np.nonzero(roi)
     assert abs(xs.mean() - 32) < 1.5 and abs(ys.mean() - 32) < 1.5
     g = np.random.default_rng(0)

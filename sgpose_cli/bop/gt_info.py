@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sgpose_cli.geometry.camera import bbox_from_mask
-
-NO_BOX = [-1, -1, -1, -1]
+from sgpose_cli.geometry.camera import EMPTY_BOX, bbox_from_mask
 
 
 def gt_info_entry(px_count_all: int, bbox_obj: list[int], full_in_image: np.ndarray,
@@ -28,8 +26,8 @@ def gt_info_from_counts(px_count_all: int, bbox_obj: list[int], px_visib: int, p
                         bbox_visib: list[int]) -> dict:
     """The same entry from counts already made: bbox_visib [x, y, w, h] of the visible mask."""
     return {
-        "bbox_obj": list(bbox_obj) if px_visib > 0 else NO_BOX,
-        "bbox_visib": list(bbox_visib) if px_visib > 0 else NO_BOX,
+        "bbox_obj": list(bbox_obj) if px_visib > 0 else list(EMPTY_BOX),
+        "bbox_visib": list(bbox_visib) if px_visib > 0 else list(EMPTY_BOX),
         "px_count_all": int(px_count_all),
         "px_count_valid": int(px_valid),
         "px_count_visib": int(px_visib),

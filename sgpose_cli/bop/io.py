@@ -432,6 +432,37 @@ def models_info_from_points(pts: np.ndarray) -> dict[str, float]:
 # --------------------------------------------------------------------------------------------
 # Dataset layout
 # --------------------------------------------------------------------------------------------
+def rgb_file(scene_dir: Path, im_id: int) -> Path:
+    """The image of `im_id` in a scene folder (rgb/ then gray/; .png, .jpg, .tif as CosyPose
+    tries them); rgb/{im:06d}.png when none exists, which reading then reports as missing."""
+    for sub in ("rgb", "gray"):
+        for ext in (".png", ".jpg", ".tif"):
+            p = Path(scene_dir) / sub / f"{im_id:06d}{ext}"
+            if p.is_file():
+                return p
+    return Path(scene_dir) / "rgb" / f"{im_id:06d}.png"
+
+
+def rgb_name(im_id: int, ext: str) -> str:
+    """rgb/{im:06d}.{ext}, an image's path in its scene folder."""
+    return f"rgb/{im_id:06d}.{ext}"
+
+
+def mask_file(scene_dir: Path, im_id: int, gt_id: int, visib: bool = False) -> Path:
+    """mask/ (or mask_visib/) {im:06d}_{gt:06d}.png of a scene folder."""
+    return Path(scene_dir) / ("mask_visib" if visib else "mask") / f"{im_id:06d}_{gt_id:06d}.png"
+
+
+def depth_file(scene_dir: Path, im_id: int) -> Path:
+    """depth/{im:06d}.png of a scene folder."""
+    return Path(scene_dir) / "depth" / f"{im_id:06d}.png"
+
+
+def xyz_crop_file(xyz_dir: Path, im_id: int, gt_id: int) -> Path:
+    """{im:06d}_{gt:06d}-xyz.pkl of a scene's XYZ-crop folder (`bop.xyz_crop`)."""
+    return Path(xyz_dir) / f"{im_id:06d}_{gt_id:06d}-xyz.pkl"
+
+
 class BopDataset:
     """Path templates of a BOP-scenewise dataset root (bop_toolkit `dataset_params.py`)."""
 
@@ -457,19 +488,22 @@ class BopDataset:
         return self.scene_dir(split, scene_id) / name
 
     def rgb_path(self, split: str, scene_id: int, im_id: int) -> Path:
-        """The image of `im_id` (rgb/ then gray/; .png, .jpg, .tif as CosyPose tries them)."""
-        sd = self.scene_dir(split, scene_id)
-        for sub in ("rgb", "gray"):
-            for ext in (".png", ".jpg", ".tif"):
-                p = sd / sub / f"{im_id:06d}{ext}"
-                if p.is_file():
-                    return p
-        return sd / "rgb" / f"{im_id:06d}.png"
+        """The image of `im_id` (`rgb_file`)."""
+        return rgb_file(self.scene_dir(split, scene_id), im_id)
 
     def mask_path(self, split: str, scene_id: int, im_id: int, gt_id: int,
                   visib: bool = False) -> Path:
-        sub = "mask_visib" if visib else "mask"
-        return self.scene_dir(split, scene_id) / sub / f"{im_id:06d}_{gt_id:06d}.png"
+        return mask_file(self.scene_dir(split, scene_id), im_id, gt_id, visib)
+
+    def depth_path(self, split: str, scene_id: int, im_id: int) -> Path:
+        return depth_file(self.scene_dir(split, scene_id), im_id)
+
+    def xyz_crop_dir(self, split: str, scene_id: int) -> Path:
+        """xyz_crop/<split>/{scene:06d}/ (the export's GDRNPP `xyz_root` of the split)."""
+        return self.root / "xyz_crop" / split / f"{scene_id:06d}"
+
+    def xyz_crop_path(self, split: str, scene_id: int, im_id: int, gt_id: int) -> Path:
+        return xyz_crop_file(self.xyz_crop_dir(split, scene_id), im_id, gt_id)
 
     def models_dir(self, eval_models: bool = False) -> Path:
         """`models_eval/` when asked for and present, else `models/`."""

@@ -54,11 +54,11 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
         raise click.UsageError("give exactly one of --results FILE and --model DIR")
     if model_dir is not None:
         from sgpose_cli.pipeline.eval_model import run_eval_model
-        res, doc, label = run_eval_model(sctx, dataset, model_dir, split, oracle_boxes,
-                                         detections, solver, out)
+        run = run_eval_model(sctx, dataset, model_dir, split, oracle_boxes, detections, solver,
+                             out)
     else:
-        res, doc, label = run_eval(sctx, dataset, results_path, split, targets_path,
-                                   split_objs(objs), out)
+        run = run_eval(sctx, dataset, results_path, split, targets_path, split_objs(objs), out)
+    res, doc, label = run.results[0], run.outputs["doc"], run.outputs["labels"]
     doc["elapsed_s"] = round(time.time() - t0, 3)
     if as_json:
         sys.stdout.write(json.dumps(doc, default=str) + "\n")

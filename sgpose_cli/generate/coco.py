@@ -46,16 +46,16 @@ def scene_coco(scene_dir: Path, dataset: str, image_ext: str, obj_ids: list[int]
     for im_id in sorted(gt):
         first = True
         for gt_id, g in enumerate(gt[im_id]):
-            vis = io.read_mask(scene_dir / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png")
+            vis = io.read_mask(io.mask_file(scene_dir, im_id, gt_id, visib=True))
             if first:
                 h, w = vis.shape
-                images.append({"id": im_id, "file_name": f"rgb/{im_id:06d}.{image_ext}",
+                images.append({"id": im_id, "file_name": io.rgb_name(im_id, image_ext),
                                "width": w, "height": h, "date_captured": "", "license": 1,
                                "coco_url": "", "flickr_url": ""})
                 first = False
             if not vis.any():
                 continue
-            full = io.read_mask(scene_dir / "mask" / f"{im_id:06d}_{gt_id:06d}.png")
+            full = io.read_mask(io.mask_file(scene_dir, im_id, gt_id))
             anns.append({"id": len(anns) + 1, "image_id": im_id, "category_id": g["obj_id"],
                          "iscrowd": 0, "area": int(vis.sum()), "bbox": bbox_from_mask(full | vis),
                          "segmentation": rle_encode(vis), "width": w, "height": h,

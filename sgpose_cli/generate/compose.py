@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import torch
@@ -27,10 +28,11 @@ import torch
 from sgpose_cli.bop.gt_info import gt_info_from_counts
 from sgpose_cli.generate.layout import SceneSpec
 from sgpose_cli.generate.instance_masks import instance_masks
-from sgpose_cli.generate.objects import ObjectGaussian
-from sgpose_cli.geometry.camera import backproject_pixels, bbox_from_mask
-from sgpose_cli.geometry.rotations import matrix_to_quat_wxyz, quat_multiply
+from sgpose_cli.geometry.camera import (backproject_pixels, bbox_from_mask, project_cam,
+                                       xyxy_to_xywh)
+from sgpose_cli.geometry.roi import window_K
 from sgpose_cli.splat.instances import render_instances
+from sgpose_cli.splat.object_gaussian import ObjectGaussian, camera_surfels
 
 MASK_ALPHA = 0.5
 
@@ -63,40 +65,32 @@ class Frame:
     n_pairs: int = 0
 
 
-def camera_surfels(obj: ObjectGaussian, R: np.ndarray, t: np.ndarray,
-                    gain: np.ndarray | None) -> list[np.ndarray]:
-    """means, quats, scales, opacities, colours of an object at pose (R, t) in the camera."""
-    q = quat_multiply(matrix_to_quat_wxyz(R), obj.quats)
-    return [obj.means @ R.T + t, q, obj.scales, obj.opacities, obj.colours(R, t, gain)]
-
-
 def _gain(rng: np.random.Generator, jitter: float) -> np.ndarray:
     """A light colour and brightness gain per instance (1 +- jitter, tinted)."""
     return rng.uniform(1 - jitter, 1 + jitter) * (1 + rng.normal(0, jitter / 3, 3))
 
 
 def _render(parts: list[list[np.ndarray]], inst: np.ndarray, n: int, K: np.ndarray, w: int,
-            h: int) -> dict:
+            h: int, renderer: Callable = render_instances) -> dict:
     cat = [torch.as_tensor(np.concatenate([p[k] for p in parts]), dtype=torch.float32)
            for k in range(5)]
-    return render_instances(*cat, inst, n, torch.as_tensor(K, dtype=torch.float32), w, h)
+    return renderer(*cat, inst, n, torch.as_tensor(K, dtype=torch.float32), w, h)
 
 
-def _amodal(part: list[np.ndarray], K: np.ndarray, w: int, h: int) -> tuple[int, list[int]]:
+def _amodal(part: list[np.ndarray], K: np.ndarray, w: int, h: int,
+            renderer: Callable = render_instances) -> tuple[int, list[int]]:
     """(px_count_all, bbox_obj) of one instance rendered alone on a window around its
     projection (within the toolkit's 3x canvas)."""
     z = part[0][:, 2]
     front = z > 1e-6
-    uv = (part[0][front] @ K.T)[:, :2] / z[front, None]
+    uv = project_cam(part[0][front], K)
     r = 3 * part[2][front].max(1) * K[0, 0] / z[front]
     x0 = int(np.floor(max((uv[:, 0] - r).min(), -w))) - 2
     y0 = int(np.floor(max((uv[:, 1] - r).min(), -h))) - 2
     x1 = int(np.ceil(min((uv[:, 0] + r).max(), 2 * w))) + 2
     y1 = int(np.ceil(min((uv[:, 1] + r).max(), 2 * h))) + 2
-    Kw = K.copy()
-    Kw[0, 2] -= x0
-    Kw[1, 2] -= y0
-    out = _render([part], np.zeros(len(part[0]), np.int32), 1, Kw, x1 - x0, y1 - y0)
+    out = _render([part], np.zeros(len(part[0]), np.int32), 1, window_K(K, x0, y0), x1 - x0,
+                  y1 - y0, renderer)
     big = out["inst_alpha"][..., 0] > MASK_ALPHA
     return int(big.sum()), bbox_from_mask(big, offset=(x0, y0))
 
@@ -126,8 +120,8 @@ def _xyz(own: np.ndarray, scene: np.ndarray, mask: np.ndarray, box: list[int], K
     return out
 
 
-def _annotate(spec: SceneSpec, parts: list, out: dict, K: np.ndarray
-              ) -> tuple[list[InstanceMaps], float]:
+def _annotate(spec: SceneSpec, parts: list, out: dict, K: np.ndarray,
+              renderer: Callable = render_instances) -> tuple[list[InstanceMaps], float]:
     """Masks, gt_info and XYZ of every annotated instance from the joint render, and the
     seconds spent on XYZ."""
     w, h = spec.width, spec.height
@@ -138,29 +132,24 @@ def _annotate(spec: SceneSpec, parts: list, out: dict, K: np.ndarray
         s, full = m["stats"][i], m["full"][i]
         x0, y0, x1, y1 = s["box_full"]
         if s["n_full"] > 0 and (x0 == 0 or y0 == 0 or x1 == w - 1 or y1 == h - 1):
-            px_all, bbox_obj = _amodal(parts[i], K, w, h)
+            px_all, bbox_obj = _amodal(parts[i], K, w, h, renderer)
             px_all = max(px_all, s["n_full"])
         else:
-            px_all, bbox_obj = s["n_full"], _xywh(s["box_full"])
+            px_all, bbox_obj = s["n_full"], xyxy_to_xywh(s["box_full"])
         ta = time.perf_counter()
         xyz = _xyz(out["inst_depth"][..., i], out["depth"], full, s["box_full"], K, R, t)
         t_xyz += time.perf_counter() - ta
         info = gt_info_from_counts(px_all, bbox_obj, s["n_visib"], s["n_valid"],
-                                   _xywh(s["box_visib"]))
-        instances.append(InstanceMaps(o, R, t, full, m["owner"] == i, xyz, info,
-                                      s["box_full"]))
+                                   xyxy_to_xywh(s["box_visib"]))
+        instances.append(InstanceMaps(o, R, t, full, m["visib"][i], xyz, info, s["box_full"]))
     return instances, t_xyz
 
 
-def _xywh(box: list[int]) -> list[int]:
-    """bop_toolkit's [x, y, w = max - min, h] of an inclusive box; [-1]*4 stays."""
-    return box if box[0] < 0 else [box[0], box[1], box[2] - box[0], box[3] - box[1]]
-
-
 def render_frame(spec: SceneSpec, objects: dict[int, ObjectGaussian], rng: np.random.Generator,
-                 background: np.ndarray, light_jitter: float = 0.0, noise_sigma: float = 0.0
-                 ) -> Frame:
-    """Render one image of the scene over `background` (H,W,3 uint8)."""
+                 background: np.ndarray, light_jitter: float = 0.0, noise_sigma: float = 0.0,
+                 renderer: Callable = render_instances) -> Frame:
+    """Render one image of the scene over `background` (H,W,3 uint8); renderer: the
+    multi-instance pass (`splat.instances.render_instances`, or its reference to compare)."""
     t0 = time.perf_counter()
     K = np.asarray(spec.K, float)
     n_ann = len(spec.instances)
@@ -170,9 +159,9 @@ def render_frame(spec: SceneSpec, objects: dict[int, ObjectGaussian], rng: np.ra
     inst = np.concatenate([np.full(len(p[0]), min(i, n_ann), np.int32)
                            for i, p in enumerate(parts)])
     n_ch = n_ann + (1 if spec.distractors else 0)
-    out = _render(parts, inst, n_ch, K, spec.width, spec.height)
+    out = _render(parts, inst, n_ch, K, spec.width, spec.height, renderer)
     t1 = time.perf_counter()
-    instances, t_xyz = _annotate(spec, parts, out, K)
+    instances, t_xyz = _annotate(spec, parts, out, K, renderer)
     depth = np.where(out["alpha"] > MASK_ALPHA, out["depth"], 0.0).astype(np.float32)
     img = out["rgb"]                      # composited in place over the background
     img *= 255.0

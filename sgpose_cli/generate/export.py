@@ -13,20 +13,19 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import shutil
 from pathlib import Path
 
 import numpy as np
 
-from sgpose_cli.bop import io
+from sgpose_cli.bop import io, xyz_crop
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.generate.coco import scene_coco
-from sgpose_cli.generate.objects import ObjectGaussian
-from sgpose_cli.geometry.camera import bbox_from_mask
-from sgpose_cli.splat.sh import C0 as SH_C0
-from sgpose_cli.steps.atomic import atomic_write_bytes, atomic_write_text
+from sgpose_cli.geometry.camera import bbox_from_mask, project_pts
+from sgpose_cli.splat.object_gaussian import ObjectGaussian
+from sgpose_cli.splat.point_cloud import write_point_cloud
+from sgpose_cli.steps.atomic import atomic_write_text
 
 
 def link_tree(src: Path, dst: Path) -> int:
@@ -42,33 +41,6 @@ def link_tree(src: Path, dst: Path) -> int:
                 shutil.copy2(Path(dirpath) / f, dst / rel / f)
             n += 1
     return n
-
-
-def write_point_cloud(path: Path, obj: ObjectGaussian) -> np.ndarray:
-    """A binary PLY of the object's opaque centres (mm) with normals and colours; returns the
-    points (mm)."""
-    keep = obj.opacities >= 0.5
-    if keep.sum() < 16:
-        keep = np.ones_like(keep)
-    pts = obj.means[keep] * 1000.0
-    from sgpose_cli.splat.ply import SplatModel
-    nrm = SplatModel(obj.means[keep], obj.quats[keep], obj.scales[keep], obj.opacities[keep],
-                     obj.sh[keep]).normals()
-    rgb = np.clip((SH_C0 * obj.sh[keep, 0] + 0.5) * 255, 0, 255).astype(np.uint8)
-    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"),
-                   ("nz", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    arr = np.zeros(len(pts), dt)
-    for i, k in enumerate(("x", "y", "z")):
-        arr[k] = pts[:, i]
-        arr["n" + k] = nrm[:, i]
-    arr["red"], arr["green"], arr["blue"] = rgb.T
-    head = ["ply", "format binary_little_endian 1.0",
-            "comment sgpose point cloud of a reconstruction (opaque surfel centres), mm",
-            f"element vertex {len(pts)}"] + \
-        [f"property {'float' if dt[k] == np.float32 else 'uchar'} {k}" for k in dt.names] + \
-        ["end_header"]
-    atomic_write_bytes(path, ("\n".join(head) + "\n").encode() + arr.tobytes())
-    return pts
 
 
 def load_symmetries(path: Path) -> dict[int, dict]:
@@ -149,10 +121,11 @@ def check_split(root: Path, split: str, xyz_root: Path, max_reproj_px: float = 1
                 R, t = g["cam_R_m2c"], g["cam_t_m2c"].reshape(3)
                 if not io.is_rotation(R):
                     fail(sd / "scene_gt.json", f"{im_id}[{k}] is not a rotation")
+                xyz_path = io.xyz_crop_file(xyz_root / sd.name, im_id, k)
                 try:
-                    full = io.read_mask(sd / "mask" / f"{name}.png")
-                    vis = io.read_mask(sd / "mask_visib" / f"{name}.png")
-                    crop = pickle.loads((xyz_root / sd.name / f"{name}-xyz.pkl").read_bytes())
+                    full = io.read_mask(io.mask_file(sd, im_id, k))
+                    vis = io.read_mask(io.mask_file(sd, im_id, k, visib=True))
+                    crop = xyz_crop.load(xyz_path)
                 except (OSError, InvalidInputError) as e:
                     fail(sd, f"instance {name}: {e}")
                 e = info[im_id][k]
@@ -161,10 +134,10 @@ def check_split(root: Path, split: str, xyz_root: Path, max_reproj_px: float = 1
                     fail(sd / "scene_gt_info.json", f"{name}: visible box or count differs "
                                                     "from mask_visib")
                 if (vis & ~full).any():
-                    fail(sd / "mask_visib" / f"{name}.png", "leaves the full mask")
+                    fail(io.mask_file(sd, im_id, k, visib=True), "leaves the full mask")
                 err = _reprojection_px(crop, full, K, R, t)
                 if err > max_reproj_px:
-                    fail(xyz_root / sd.name / f"{name}-xyz.pkl",
+                    fail(xyz_path,
                          f"XYZ re-projects {err:.2f} px from its pixels (> {max_reproj_px})")
     return {"images": n_img, "instances": n_inst}
 
@@ -179,28 +152,5 @@ def _reprojection_px(crop: dict, full: np.ndarray, K: np.ndarray, R: np.ndarray,
     if not m.any():
         return 0.0
     ys, xs = np.nonzero(m)
-    X = xyz[ys, xs] * 1000.0 @ R.T + t_mm
-    uv = (X @ K.T)[:, :2] / X[:, 2:3]
+    uv = project_pts(xyz[ys, xs] * 1000.0, K, R, t_mm)
     return float(np.abs(uv - np.stack([xs + x1, ys + y1], 1)).max())
-
-
-def read_point_cloud(path: Path) -> np.ndarray:
-    """(N,3) points (mm) of an exported model: a binary PLY of vertices only. A file with
-    faces is a mesh, not a reconstruction, and is refused (exit 3): the pose network trains on
-    the object Gaussians' point clouds alone."""
-    from sgpose_cli.splat.ply import parse_header, vertex_data
-
-    path = Path(path)
-    if not path.is_file():
-        raise InvalidInputError(path, "model point cloud is missing")
-    raw = path.read_bytes()
-    props, n, _, offset, counts = parse_header(path, raw)
-    for element, count in counts.items():
-        if element != "vertex" and count > 0:
-            raise InvalidInputError(path, f"has {count} {element}s: a mesh, not an exported "
-                                          "reconstruction")
-    for need in ("x", "y", "z"):
-        if need not in (nm for nm, _ in props):
-            raise InvalidInputError(path, "missing property", key=need)
-    data = vertex_data(path, raw, props, n, offset)
-    return np.stack([data[k].astype(np.float64) for k in ("x", "y", "z")], 1)

@@ -20,8 +20,9 @@ import numpy as np
 
 from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError
-from sgpose_cli.generate.objects import ObjectGaussian, distractor
+from sgpose_cli.generate.distractors import distractor
 from sgpose_cli.geometry.rotations import camera_looking_at
+from sgpose_cli.splat.object_gaussian import ObjectGaussian
 
 UP = np.array([0.0, 0.0, 1.0])
 

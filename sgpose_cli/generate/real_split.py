@@ -8,20 +8,17 @@ the real full mask."""
 
 from __future__ import annotations
 
-import pickle
 import shutil
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from sgpose_cli.bop import io
+from sgpose_cli.bop import io, xyz_crop
 from sgpose_cli.bop.gt_info import gt_info_entry
-from sgpose_cli.generate.compose import MASK_ALPHA, backproject, camera_surfels
-from sgpose_cli.generate.objects import ObjectGaussian
-from sgpose_cli.generate.writer import xyz_crop
+from sgpose_cli.generate.compose import MASK_ALPHA, backproject
 from sgpose_cli.splat.instances import render_instances
-from sgpose_cli.steps.atomic import atomic_write_bytes
+from sgpose_cli.splat.object_gaussian import ObjectGaussian, camera_surfels
 
 
 REAL_SCOPES = ("free", "all")
@@ -66,10 +63,11 @@ def write_real_split(root: Path, docs: list[dict], objects: dict[int, ObjectGaus
     for (sc, im), _ in sorted(keep.items()):
         by_scene.setdefault(sc, []).append(im)
     n_img = n_inst = 0
+    out_ds = io.BopDataset(root, must_exist=False)
     for sc, ims in by_scene.items():
         ds = io.BopDataset(keep[(sc, ims[0])])
         src_split = docs[0]["split"]
-        sd_src, sd = ds.scene_dir(src_split, sc), root / split / f"{sc:06d}"
+        sd_src, sd = ds.scene_dir(src_split, sc), out_ds.scene_dir(split, sc)
         gt = io.load_scene_gt(sd_src / "scene_gt.json")
         cams = io.load_scene_camera(sd_src / "scene_camera.json")
         info = io.load_scene_gt_info(sd_src / "scene_gt_info.json")
@@ -87,16 +85,14 @@ def write_real_split(root: Path, docs: list[dict], objects: dict[int, ObjectGaus
                 if g["obj_id"] not in objects:
                     continue
                 k = len(out_gt[im])
-                name, src_name = f"{im:06d}_{k:06d}", f"{im:06d}_{src_k:06d}"
-                vis = io.read_mask(sd_src / "mask_visib" / f"{src_name}.png")
-                fp = sd_src / "mask" / f"{src_name}.png"
+                vis = io.read_mask(ds.mask_path(src_split, sc, im, src_k, visib=True))
+                fp = ds.mask_path(src_split, sc, im, src_k)
                 full = io.read_mask(fp) if fp.is_file() else vis
-                io.write_mask(sd / "mask" / f"{name}.png", full)
-                io.write_mask(sd / "mask_visib" / f"{name}.png", vis)
+                io.write_mask(io.mask_file(sd, im, k), full)
+                io.write_mask(io.mask_file(sd, im, k, visib=True), vis)
                 R, t = g["cam_R_m2c"], g["cam_t_m2c"].reshape(3) / 1000.0
                 xyz = own_xyz(objects[g["obj_id"]], R, t, K, w, h, full)
-                atomic_write_bytes(root / "xyz_crop" / split / f"{sc:06d}" / f"{name}-xyz.pkl",
-                                   pickle.dumps(xyz_crop(xyz, full), protocol=4))
+                xyz_crop.write(out_ds.xyz_crop_path(split, sc, im, k), xyz, full)
                 out_gt[im].append(g)
                 src = info[im][src_k]      # the whole silhouette's figures stay the dataset's
                 out_info[im].append(gt_info_entry(src["px_count_all"], src["bbox_obj"], full,

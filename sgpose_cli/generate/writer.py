@@ -1,66 +1,65 @@
 """BOP files of one chunk (`<split>/{chunk:06d}/`): rgb, depth, mask, mask_visib, scene_gt,
 scene_camera (with the world-to-camera pose), scene_gt_info; and the GDRNPP correspondence
-crops `{im:06d}_{gt:06d}-xyz.pkl` = {"xyz_crop": float16 (y1:y2+1, x1:x2+1, 3), model frame,
-metres; "xyxy": [x1, y1, x2, y2] inclusive, the full mask's box} (GDRNPP
-`tools/*/..._gen_xyz.py`; an instance with an empty mask gets a zero crop of the whole image)."""
+crops (`bop.xyz_crop`)."""
 
 from __future__ import annotations
 
 import contextlib
-import pickle
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from sgpose_cli.bop import io
+from sgpose_cli.bop import io, xyz_crop
 from sgpose_cli.generate.compose import Frame
-from sgpose_cli.steps.atomic import atomic_write_bytes
+from sgpose_cli.generate.layout import SceneSpec
 
 
-def xyz_crop(xyz: np.ndarray, mask: np.ndarray, box: list[int] | None = None) -> dict:
-    """The GDRNPP pickle content of one instance; box: the mask's inclusive [x0, y0, x1, y1]
-    when known (found from the mask otherwise)."""
-    h, w = mask.shape
-    if box is None:
-        rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-        box = [-1] * 4 if len(rows) == 0 else [cols[0], rows[0], cols[-1], rows[-1]]
-    if box[0] < 0:
-        return {"xyz_crop": np.zeros((h, w, 3), np.float16), "xyxy": [0, 0, w - 1, h - 1]}
-    x1, y1, x2, y2 = (int(v) for v in box)
-    return {"xyz_crop": xyz[y1:y2 + 1, x1:x2 + 1].astype(np.float16), "xyxy": [x1, y1, x2, y2]}
+@dataclass
+class ChunkFiles:
+    """Where one chunk's files go and how they are encoded, and its JSON tables (gt, camera,
+    info by image id) as they fill."""
+
+    scene_dir: Path
+    """The chunk's scene folder (rgb/, depth/, mask/, mask_visib/, the JSON files)."""
+    xyz_dir: Path
+    """Its XYZ-crop folder."""
+    image_format: str = "jpg"
+    jpg_quality: int = 95
+    depth_scale: float = 0.1
+    """mm per depth-PNG unit."""
+    tables: dict = field(default_factory=lambda: {"gt": {}, "camera": {}, "info": {}})
 
 
-def write_frame(chunk: Path, xyz_dir: Path, im_id: int, frame: Frame, K: np.ndarray,
-                R_w2c: np.ndarray | None, t_w2c: np.ndarray | None, image_format: str,
-                jpg_quality: int, depth_scale: float, tables: dict) -> None:
-    """Write one image's files and add its entries to `tables` (gt, camera, info)."""
-    io.write_image(chunk / "rgb" / f"{im_id:06d}.{image_format}", frame.rgb, jpg_quality)
-    d = np.clip(np.round(frame.depth * 1000.0 / depth_scale), 0, 65535).astype(np.uint16)
-    io.write_image(chunk / "depth" / f"{im_id:06d}.png", d)
+def write_frame(files: ChunkFiles, im_id: int, frame: Frame, spec: SceneSpec) -> None:
+    """Write one image's files and add its entries to `files.tables` (gt, camera, info)."""
+    sd = files.scene_dir
+    io.write_image(sd / io.rgb_name(im_id, files.image_format), frame.rgb, files.jpg_quality)
+    d = np.clip(np.round(frame.depth * 1000.0 / files.depth_scale), 0, 65535).astype(np.uint16)
+    io.write_image(io.depth_file(sd, im_id), d)
     gts, infos = [], []
     for gt_id, ins in enumerate(frame.instances):
-        io.write_mask(chunk / "mask" / f"{im_id:06d}_{gt_id:06d}.png", ins.mask)
-        io.write_mask(chunk / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png", ins.mask_visib)
-        atomic_write_bytes(xyz_dir / f"{im_id:06d}_{gt_id:06d}-xyz.pkl",
-                           pickle.dumps(xyz_crop(ins.xyz, ins.mask, ins.box), protocol=4))
+        io.write_mask(io.mask_file(sd, im_id, gt_id), ins.mask)
+        io.write_mask(io.mask_file(sd, im_id, gt_id, visib=True), ins.mask_visib)
+        xyz_crop.write(io.xyz_crop_file(files.xyz_dir, im_id, gt_id), ins.xyz, ins.mask, ins.box)
         gts.append({"obj_id": ins.obj_id, "cam_R_m2c": ins.R, "cam_t_m2c": ins.t * 1000.0})
         infos.append(ins.info)
-    tables["gt"][im_id] = gts
-    cam = {"cam_K": K, "depth_scale": depth_scale}
-    if R_w2c is not None:          # the world is the table (tabletop) or the object (sphere)
-        cam.update({"cam_R_w2c": R_w2c, "cam_t_w2c": np.asarray(t_w2c) * 1000.0})
-    tables["camera"][im_id] = cam
-    tables["info"][im_id] = infos
+    files.tables["gt"][im_id] = gts
+    cam = {"cam_K": np.asarray(spec.K, float), "depth_scale": files.depth_scale}
+    if spec.R_w2c is not None:     # the world is the table (tabletop) or the object (sphere)
+        cam.update({"cam_R_w2c": spec.R_w2c, "cam_t_w2c": np.asarray(spec.t_w2c) * 1000.0})
+    files.tables["camera"][im_id] = cam
+    files.tables["info"][im_id] = infos
 
 
-def write_tables(chunk: Path, tables: dict) -> None:
+def write_tables(files: ChunkFiles) -> None:
     """The chunk's three JSON files (bop_toolkit formatting)."""
-    io.save_scene_gt(chunk / "scene_gt.json", tables["gt"])
-    io.save_scene_camera(chunk / "scene_camera.json", tables["camera"])
-    io.save_scene_gt_info(chunk / "scene_gt_info.json", tables["info"])
+    io.save_scene_gt(files.scene_dir / "scene_gt.json", files.tables["gt"])
+    io.save_scene_camera(files.scene_dir / "scene_camera.json", files.tables["camera"])
+    io.save_scene_gt_info(files.scene_dir / "scene_gt_info.json", files.tables["info"])
 
 
 @contextlib.contextmanager

@@ -1,4 +1,12 @@
-"""Pinhole projection in the OpenCV convention (pixel centres at integer coordinates)."""
+"""Pinhole projection in the OpenCV convention (pixel centres at integer coordinates), and the
+three box conventions with their converters:
+
+- inclusive xyxy `[x0, y0, x1, y1]`: the first and last pixel column and row of a mask (GDRNPP's
+  `xyxy` of an XYZ crop), in the image; `EMPTY_BOX` when the mask is empty;
+- BOP xywh `[x, y, w, h]` with w = x1 - x0 (bop_toolkit `misc.calc_2d_bbox`, the `bbox_obj` and
+  `bbox_visib` of scene_gt_info.json); `EMPTY_BOX` when empty, as bop_toolkit writes it;
+- the sentinel `EMPTY_BOX = [-1, -1, -1, -1]` in both.
+"""
 
 from __future__ import annotations
 
@@ -10,11 +18,20 @@ def transform_pts(pts: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return pts @ np.asarray(R).T + np.asarray(t).reshape(1, 3)
 
 
-def project_pts(pts: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Pixel coordinates (N,2) of model points (N,3) under pose R, t (bop_toolkit `project_pts`)."""
-    pc = transform_pts(pts, R, t)
+def project_cam(pc: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixel coordinates (N,2) of camera-frame points (N,3), z > 0."""
     uvw = pc @ np.asarray(K).T
     return uvw[:, :2] / uvw[:, 2:3]
+
+
+def project_pts(pts: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Pixel coordinates (N,2) of model points (N,3) under pose R, t (bop_toolkit `project_pts`)."""
+    return project_cam(transform_pts(pts, R, t), K)
+
+
+def project_centre(K: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(2,) pixel of the model origin at translation t (3,), any unit."""
+    return project_cam(np.asarray(t, np.float64).reshape(1, 3), K)[0]
 
 
 def nearest_pixels(pts: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int,
@@ -44,10 +61,51 @@ def backproject_pixels(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, K: np.ndar
     return (cam - t) @ R                    # R^T (x_cam - t), row vectors
 
 
+EMPTY_BOX = [-1, -1, -1, -1]
+
+
+def mask_box_xyxy(mask: np.ndarray) -> list[int]:
+    """Inclusive [x0, y0, x1, y1] of a mask's pixels (in the mask's own pixels, so never
+    negative); EMPTY_BOX when the mask is empty."""
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if len(rows) == 0:
+        return list(EMPTY_BOX)
+    return [int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])]
+
+
+def xyxy_to_xywh(box: list[int]) -> list[int]:
+    """BOP [x, y, w = x1 - x0, h = y1 - y0] of an inclusive in-image box; EMPTY_BOX stays."""
+    if box[0] < 0:
+        return list(EMPTY_BOX)
+    return [box[0], box[1], box[2] - box[0], box[3] - box[1]]
+
+
+def xywh_to_xyxy(box) -> list:
+    """Inclusive [x0, y0, x1, y1] of a BOP [x, y, w, h] (w = x1 - x0); EMPTY_BOX stays."""
+    if box[0] < 0:
+        return list(EMPTY_BOX)
+    return [box[0], box[1], box[0] + box[2], box[1] + box[3]]
+
+
+def clip_xywh(box: np.ndarray, width: int, height: int) -> np.ndarray:
+    """A BOP [x, y, w, h] box (float) cut to the image's pixels [0, width-1] x [0, height-1]."""
+    b = np.asarray(box, np.float64).copy()
+    b[2:] = np.minimum(b[:2] + b[2:], [width - 1, height - 1]) - np.maximum(b[:2], 0)
+    b[:2] = np.maximum(b[:2], 0)
+    return b
+
+
+def box_iou_xywh(a, b) -> float:
+    """Intersection over union of two [x, y, w, h] boxes as continuous rectangles."""
+    x0, y0 = max(a[0], b[0]), max(a[1], b[1])
+    x1, y1 = min(a[0] + a[2], b[0] + b[2]), min(a[1] + a[3], b[1] + b[3])
+    inter = max(0.0, x1 - x0) * max(0.0, y1 - y0)
+    return inter / max(1e-9, a[2] * a[3] + b[2] * b[3] - inter)
+
+
 def bbox_from_mask(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> list[int]:
-    """[x, y, w, h] with w = max - min (bop_toolkit `misc.calc_2d_bbox`); [-1]*4 when empty."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [-1, -1, -1, -1]
-    x0, y0 = int(xs.min()) + offset[0], int(ys.min()) + offset[1]
-    return [x0, y0, int(xs.max()) - int(xs.min()), int(ys.max()) - int(ys.min())]
+    """BOP [x, y, w, h] with w = max - min (bop_toolkit `misc.calc_2d_bbox`) of a mask whose
+    pixel (0, 0) is the image's (offset x, offset y), as a window beyond the image border;
+    EMPTY_BOX when empty."""
+    box = xyxy_to_xywh(mask_box_xyxy(mask))
+    return box if box[0] < 0 else [box[0] + offset[0], box[1] + offset[1], box[2], box[3]]

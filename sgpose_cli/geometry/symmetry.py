@@ -8,8 +8,13 @@ import numpy as np
 
 from sgpose_cli.geometry.rotations import axis_angle_matrix
 
-# bop_toolkit eval scripts discretise continuous symmetries with this step (rad per diameter).
+# bop_toolkit eval scripts discretise continuous symmetries with this step: the largest arc,
+# as a fraction of the diameter, that the point farthest from the axis travels between two
+# consecutive rotations (ceil(pi / step) rotations: 315 at 0.01).
 MAX_SYM_DISC_STEP = 0.01
+# Training (the point-matching loss takes a minimum over the set per ROI) discretises the same
+# set coarser: ceil(pi / (pi / 36)) = 36 rotations, one every 10 deg.
+TRAIN_SYM_DISC_STEP = np.pi / 36
 
 
 def symmetry_transformations(model_info: dict[str, Any],
@@ -44,3 +49,11 @@ def stack_symmetries(syms: list[dict[str, np.ndarray]]) -> tuple[np.ndarray, np.
     """Symmetries as arrays (S,3,3) and (S,3) for vectorised error computation."""
     return (np.stack([s["R"] for s in syms]),
             np.stack([np.asarray(s["t"]).reshape(3) for s in syms]))
+
+
+def symmetry_rotations(model_info: dict[str, Any], max_sym_disc_step: float = MAX_SYM_DISC_STEP
+                       ) -> np.ndarray:
+    """(S,3,3) the rotations of `symmetry_transformations` (identity first), the one symmetry
+    set of training and evaluation; training passes TRAIN_SYM_DISC_STEP. The translations are
+    left out: the point-matching loss compares rotated model points only."""
+    return stack_symmetries(symmetry_transformations(model_info, max_sym_disc_step))[0]

@@ -15,7 +15,7 @@ import numpy as np
 
 from sgpose_cli.bop.io import Model
 from sgpose_cli.bop.gt_info import gt_info_entry
-from sgpose_cli.geometry.camera import bbox_from_mask
+from sgpose_cli.geometry.camera import EMPTY_BOX, bbox_from_mask
 from sgpose_cli.meshrender.render import render_meshes, silhouette_window
 
 
@@ -33,7 +33,7 @@ def instance_gt(models: Sequence[Model], poses: Sequence[tuple[np.ndarray, np.nd
     for i in range(n):
         R, t = poses[i]
         full_img = np.zeros((height, width), bool)
-        px_all, bbox_obj_full = 0, [-1, -1, -1, -1]
+        px_all, bbox_obj_full = 0, list(EMPTY_BOX)
         win = silhouette_window(models[i], R, t, K, width, height)
         if win is not None:
             big = render_meshes([models[i]], [poses[i]], K, width, height, window=win,

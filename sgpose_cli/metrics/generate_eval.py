@@ -6,31 +6,25 @@ XYZ error (mm) of the correspondence maps inside both full masks."""
 from __future__ import annotations
 
 import json
-import pickle
 from pathlib import Path
 
 import numpy as np
 
-from sgpose_cli.bop import io
+from sgpose_cli.bop import io, xyz_crop
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.meshrender.render import render_meshes
+from sgpose_cli.metrics.masks import mask_iou
 from sgpose_cli.steps.atomic import atomic_write_text
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    u = (a | b).sum()
-    return float((a & b).sum() / u) if u else 1.0
 
 
 def score_image(chunk: Path, xyz_dir: Path, im_id: int, gts: list[dict], K: np.ndarray,
                 models: dict[int, io.Model]) -> list[dict]:
     """Per instance of one written image: obj_id, mask IoU, visible IoU, XYZ errors (mm)."""
-    depth = io.read_image(chunk / "depth" / f"{im_id:06d}.png")
+    depth = io.read_image(io.depth_file(chunk, im_id))
     h, w = depth.shape
     poses = [(g["cam_R_m2c"], g["cam_t_m2c"]) for g in gts]
     scene = render_meshes([models[g["obj_id"]] for g in gts], poses, K, w, h, maps=("inst",))
-    ours_vis = [io.read_mask(chunk / "mask_visib" / f"{im_id:06d}_{k:06d}.png")
-                for k in range(len(gts))]
+    ours_vis = [io.read_mask(io.mask_file(chunk, im_id, k, visib=True)) for k in range(len(gts))]
     # pixels our scene covers with no annotated instance: the procedural distractors, which the
     # meshes do not know; they hide the GT visible masks too
     distractor = (depth > 0) & ~np.any(ours_vis, 0)
@@ -39,15 +33,12 @@ def score_image(chunk: Path, xyz_dir: Path, im_id: int, gts: list[dict], K: np.n
         alone = render_meshes([models[g["obj_id"]]], [poses[k]], K, w, h, maps=("inst", "xyz"))
         gt_full = alone["inst"] >= 0
         gt_vis = (scene["inst"] == k) & ~distractor
-        full = io.read_mask(chunk / "mask" / f"{im_id:06d}_{k:06d}.png")
-        crop = pickle.loads((xyz_dir / f"{im_id:06d}_{k:06d}-xyz.pkl").read_bytes())
-        x1, y1, x2, y2 = crop["xyxy"]
-        xyz = np.zeros((h, w, 3), np.float32)
-        xyz[y1:y2 + 1, x1:x2 + 1] = crop["xyz_crop"].astype(np.float32) * 1000.0
+        full = io.read_mask(io.mask_file(chunk, im_id, k))
+        xyz = xyz_crop.full_map(xyz_crop.load(io.xyz_crop_file(xyz_dir, im_id, k)), h, w, 1000.0)
         both = full & gt_full
         err = np.linalg.norm(xyz[both] - alone["xyz"][both], axis=1)
-        out.append({"obj_id": g["obj_id"], "mask_iou": _iou(full, gt_full),
-                    "visib_iou": _iou(ours_vis[k], gt_vis), "xyz_err_mm": err})
+        out.append({"obj_id": g["obj_id"], "mask_iou": mask_iou(full, gt_full),
+                    "visib_iou": mask_iou(ours_vis[k], gt_vis), "xyz_err_mm": err})
     return out
 
 
@@ -58,12 +49,13 @@ def score_split(ws: Path, split: str, models_dir: Path, obj_ids: list[int],
     models = {o: io.load_ply(Path(models_dir) / f"{obj_unit(o)}.ply") for o in obj_ids}
     rows: list[dict] = []
     seen = 0
+    ds = io.BopDataset(ws)
     for chunk in sorted(p for p in (Path(ws) / split).iterdir() if p.name.isdigit()):
         gt = io.load_scene_gt(chunk / "scene_gt.json")
         cams = io.load_scene_camera(chunk / "scene_camera.json")
         for im_id in sorted(gt)[:max(0, max_images - seen)]:
-            rows += score_image(chunk, Path(ws) / "xyz_crop" / split / chunk.name, im_id,
-                                gt[im_id], cams[im_id]["cam_K"], models)
+            rows += score_image(chunk, ds.xyz_crop_dir(split, int(chunk.name)), im_id, gt[im_id],
+                                cams[im_id]["cam_K"], models)
             seen += 1
     per = {}
     for o in obj_ids:

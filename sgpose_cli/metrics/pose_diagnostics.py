@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from sgpose_cli.geometry.camera import project_pts
+from sgpose_cli.geometry.camera import project_centre, project_pts
 from sgpose_cli.geometry.rotations import geodesic_deg
+from sgpose_cli.metrics.masks import mask_iou
 from sgpose_cli.pose.geometry import pnp_ransac
 
 DIAGNOSTICS = ("mask_iou", "corr_px", "rot_deg", "rot_ransac_deg", "centre_px", "depth_mm")
@@ -16,11 +17,6 @@ DIAGNOSTICS = ("mask_iou", "corr_px", "rot_deg", "rot_ransac_deg", "centre_px", 
 def sym_rot_err(R: np.ndarray, R_gt: np.ndarray, syms: np.ndarray) -> float:
     """Least rotation error (deg) of R against R_gt S over the symmetries S (S,3,3)."""
     return float(geodesic_deg(R, R_gt @ syms).min())       # broadcasts over the S axis
-
-
-def centre(K: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(2,) pixel of the model origin at translation t (3,)."""
-    return project_pts(np.zeros((1, 3)), K, np.eye(3), t)[0]
 
 
 def roi_diagnostics(f: dict, gt_vis: np.ndarray, K: np.ndarray, R_gt: np.ndarray,
@@ -32,12 +28,11 @@ def roi_diagnostics(f: dict, gt_vis: np.ndarray, K: np.ndarray, R_gt: np.ndarray
     and rot_ransac_deg (PnP-RANSAC on those correspondences, nan below 6 or without 4 inliers)
     least over the symmetries; centre_px between the projected translations; depth_mm."""
     pred = f["vis"] > 0.5
-    union = int((pred | gt_vis).sum())
     both = pred & gt_vis
-    out = {"mask_iou": float(both.sum() / union) if union else float("nan"),
+    out = {"mask_iou": mask_iou(pred, gt_vis),
            "corr_px": float("nan"), "rot_deg": sym_rot_err(f["R"], R_gt, syms),
            "rot_ransac_deg": float("nan"),
-           "centre_px": float(np.linalg.norm(centre(K, f["t"]) - centre(K, t_gt))),
+           "centre_px": float(np.linalg.norm(project_centre(K, f["t"]) - project_centre(K, t_gt))),
            "depth_mm": float(abs(f["t"][2] - t_gt[2]) * 1000.0)}
     if both.sum() >= 6:
         xyz, uv = f["xyz"][both], f["uv"][both]

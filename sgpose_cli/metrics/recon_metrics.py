@@ -1,5 +1,5 @@
 """Reconstruction scores: point-cloud accuracy / completeness against a GT mesh (scoring only),
-and held-out image metrics (PSNR, SSIM inside the mask, mask IoU).
+and held-out image metrics (PSNR, SSIM inside the mask; mask IoU is `metrics.masks`).
 
 acc@tau: share of reconstructed points (surfel centres with opacity >= 0.5, model frame, mm)
 whose distance to the GT surface is below tau. comp@5: share of GT surface samples within 5 mm
@@ -100,11 +100,3 @@ def point_clouds_scores(clouds: dict[str, np.ndarray], gt_pts: np.ndarray, gt_fa
                                                   else float("nan"))
         scores[name] = out
     return scores
-
-
-def mask_iou(pred: np.ndarray, gt: np.ndarray, ignore: np.ndarray | None = None) -> float:
-    """IoU of two boolean masks, leaving out `ignore` pixels."""
-    keep = np.ones_like(gt, bool) if ignore is None else ~ignore
-    inter = np.sum(pred & gt & keep)
-    union = np.sum((pred | gt) & keep)
-    return float(inter / union) if union else 1.0

@@ -4,21 +4,20 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
 from sgpose_cli.bop.dataset import dataset_obj_names
 from sgpose_cli.bop.io import BopDataset
 from sgpose_cli.bop.names import obj_label
-from sgpose_cli.pipeline.common import StepContext, resolve_objs
+from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
 from sgpose_cli.steps.config import save_run_config
-from sgpose_cli.steps.engine import Unit, UnitResult
+from sgpose_cli.steps.engine import Unit
 
 
 def run_eval(ctx: StepContext, dataset: Path, results_path: Path, split: str = "test",
              targets_path: Path | None = None, objs: list[str] | None = None,
-             out: Path | None = None) -> tuple[UnitResult, dict[str, Any], dict[int, str]]:
-    """Score a results CSV; returns the unit's result, the summary document (scores, or the
-    dry run's plan) and the dataset's object labels."""
+             out: Path | None = None) -> StepRun:
+    """Score a results CSV; outputs: the summary document (`doc`: scores, or the dry run's
+    plan) and the dataset's object labels by id (`labels`)."""
     from sgpose_cli.metrics.evaluate import evaluate, summary_json, write_reports
 
     ds = BopDataset(dataset)
@@ -51,4 +50,4 @@ def run_eval(ctx: StepContext, dataset: Path, results_path: Path, split: str = "
         doc = {**json.loads((out / "summary.json").read_text()), "status": "skipped"}
     else:
         doc = {**holder["doc"], "status": "ok"}
-    return res, doc, label
+    return StepRun([res], {"doc": doc, "labels": label})

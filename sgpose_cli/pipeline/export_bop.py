@@ -10,8 +10,8 @@ from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import dataset_obj_names
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.generate import export
-from sgpose_cli.generate.objects import load_object
 from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
+from sgpose_cli.splat.object_gaussian import load_object
 from sgpose_cli.steps.atomic import atomic_dir
 from sgpose_cli.steps.engine import Unit
 from sgpose_cli.views.views_file import load_views, views_path

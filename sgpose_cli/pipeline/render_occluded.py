@@ -11,16 +11,17 @@ from typing import Callable
 
 import numpy as np
 
+from sgpose_cli import backgrounds as bgs
 from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError
-from sgpose_cli.generate import backgrounds as bgs
 from sgpose_cli.generate import layout
 from sgpose_cli.generate.compose import render_frame
 from sgpose_cli.generate.config import GenerateConfig
-from sgpose_cli.generate.objects import ObjectGaussian, load_object
-from sgpose_cli.generate.writer import overlapped, write_frame, write_tables
+from sgpose_cli.generate.writer import ChunkFiles, overlapped, write_frame, write_tables
 from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
 from sgpose_cli.pipeline.reconstruct import object_ids
+from sgpose_cli.splat.instances import render_instances
+from sgpose_cli.splat.object_gaussian import ObjectGaussian, load_object
 from sgpose_cli.steps.atomic import atomic_dir
 from sgpose_cli.steps.config import resolve_checked, save_run_config
 from sgpose_cli.steps.engine import Unit
@@ -42,8 +43,8 @@ class SceneSource:
     """The SceneSpec of every image index, reproducible from the seed alone."""
 
     def __init__(self, ws: Path, cfg: GenerateConfig, objects: dict[int, ObjectGaussian],
-                 poses: Path | None):
-        self.cfg, self.objects = cfg, objects
+                 poses: Path | None, bg_files: list[Path] | None = None):
+        self.cfg, self.objects, self.bg_files = cfg, objects, bg_files
         if cfg.layout == "split":
             if poses is None:
                 raise InvalidInputError(None, "--layout split needs --poses DIR/train_pbr")
@@ -71,19 +72,24 @@ class SceneSource:
         return layout.tabletop(objs, layout.merged(list(self.ranges.values())), self.K, self.w,
                                self.h, rng, cfg.distractors)
 
+    def background(self, rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+        """An (H,W,3) uint8 background: a crop of the --backgrounds images, else procedural."""
+        if self.bg_files:
+            return bgs.from_folder(self.bg_files, rng, width, height)
+        return bgs.procedural(rng, width, height)
+
 
 STAGES = ("layout_s", "background_s", "render_s", "masks_s", "xyz_s", "write_s")
 
 
-def render_images(cfg: GenerateConfig, source: SceneSource, first: int, count: int,
-                  seed: tuple[int, ...], bg_files: list[Path] | None, out: Path, xout: Path,
-                  tables: dict, progress: Callable[[int, int, int], None] | None = None
-                  ) -> dict:
+def render_images(source: SceneSource, first: int, count: int, seed: tuple[int, ...],
+                  files: ChunkFiles, progress: Callable[[int, int, int], None] | None = None,
+                  renderer: Callable = render_instances) -> dict:
     """Images first..first+count-1 of source as image ids 0..count-1: layout, background and
-    render here, encoding and writing (rgb, depth, masks into out, XYZ crops into xout, rows
-    into tables) on the writer thread one image behind. Image i draws from the generator
-    (*seed, i). Returns the summed seconds of every stage and the instance, surfel and pair
-    counts; progress(done, count, instances) after each image."""
+    render here, encoding and writing (into `files`) on the writer thread one image behind.
+    Image i draws from the generator (*seed, i). Returns the summed seconds of every stage and
+    the instance, surfel and pair counts; progress(done, count, instances) after each image."""
+    cfg = source.cfg
     st: dict = {**dict.fromkeys(STAGES, 0.0), "instances": 0, "surfels": 0, "pairs": 0}
 
     def write(*args) -> None:
@@ -97,14 +103,12 @@ def render_images(cfg: GenerateConfig, source: SceneSource, first: int, count: i
             rng = np.random.default_rng([*seed, im_id])
             spec = source(first + im_id, rng)
             t1 = time.perf_counter()
-            bg = (bgs.from_folder(bg_files, rng, spec.width, spec.height) if bg_files else
-                  bgs.procedural(rng, spec.width, spec.height))
+            bg = source.background(rng, spec.width, spec.height)
             st["layout_s"] += t1 - t0
             st["background_s"] += time.perf_counter() - t1
             frame = render_frame(spec, source.objects, rng, bg, cfg.light_jitter,
-                                 cfg.noise_sigma)
-            submit(write, out, xout, im_id, frame, np.asarray(spec.K, float), spec.R_w2c,
-                   spec.t_w2c, cfg.image_format, cfg.jpg_quality, cfg.depth_scale, tables)
+                                 cfg.noise_sigma, renderer)
+            submit(write, files, im_id, frame, spec)
             for k in ("render_s", "masks_s", "xyz_s"):
                 st[k] += frame.times[k]
             st["instances"] += len(frame.instances)
@@ -115,18 +119,24 @@ def render_images(cfg: GenerateConfig, source: SceneSource, first: int, count: i
     return st
 
 
-def render_chunk(ws: Path, cfg: GenerateConfig, source: SceneSource, chunk: int,
-                 bg_files: list[Path] | None, ctx: StepContext) -> dict:
+def chunk_files(cfg: GenerateConfig, scene_dir: Path, xyz_dir: Path) -> ChunkFiles:
+    """Where and how a chunk of this config writes its files."""
+    return ChunkFiles(scene_dir, xyz_dir, cfg.image_format, cfg.jpg_quality, cfg.depth_scale)
+
+
+def render_chunk(ws: Path, source: SceneSource, chunk: int, ctx: StepContext) -> dict:
     """Render and write one chunk; returns counts and summed stage times (s)."""
+    cfg = source.cfg
     first = chunk * cfg.chunk_size
     count = min(cfg.chunk_size, source.n - first)
-    tables: dict = {"gt": {}, "camera": {}, "info": {}}
     label = f"render-occluded {cfg.split}/{chunk:06d}"
-    with atomic_dir(ws / cfg.split / f"{chunk:06d}") as tmp, \
-            atomic_dir(ws / "xyz_crop" / cfg.split / f"{chunk:06d}") as xtmp:
-        st = render_images(cfg, source, first, count, (cfg.seed, chunk), bg_files, tmp, xtmp,
-                           tables, lambda i, n, k: ctx.progress(label, i, n, f"{k} instances"))
-        write_tables(tmp, tables)
+    out = io.BopDataset(ws, must_exist=False)
+    with atomic_dir(out.scene_dir(cfg.split, chunk)) as tmp, \
+            atomic_dir(out.xyz_crop_dir(cfg.split, chunk)) as xtmp:
+        files = chunk_files(cfg, tmp, xtmp)
+        st = render_images(source, first, count, (cfg.seed, chunk), files,
+                           lambda i, n, k: ctx.progress(label, i, n, f"{k} instances"))
+        write_tables(files)
     return {"images": count, "instances": st["instances"],
             **{k: round(st[k], 3) for k in STAGES}}
 
@@ -140,18 +150,20 @@ def run_render_occluded(ctx: StepContext, objs: list[str], cli_values: dict,
     ids = object_ids(ws, objs)
     objects = {o: load_object(ws, o) for o in ids}
     bg_files = bgs.list_images(backgrounds) if backgrounds is not None else None
-    source = SceneSource(ws, cfg, objects, poses)
+    source = SceneSource(ws, cfg, objects, poses, bg_files)
     inputs = [o.path for o in objects.values()] + [views_path(ws, o) for o in ids
                                                    if views_path(ws, o).is_file()]
     params = {**dataclasses.asdict(cfg), "objects": ids, "poses": as_path(poses),
               "backgrounds": as_path(backgrounds), "n_images": source.n}
 
+    out = io.BopDataset(ws, must_exist=False)
+
     def unit(chunk: int) -> Unit:
-        d = ws / cfg.split / f"{chunk:06d}"
+        d = out.scene_dir(cfg.split, chunk)
         return Unit(f"{cfg.split}-{chunk:06d}", {**params, "chunk": chunk}, inputs,
                     [d / "scene_gt.json", d / "scene_gt_info.json",
-                     ws / "xyz_crop" / cfg.split / f"{chunk:06d}"],
-                    run=lambda: render_chunk(ws, cfg, source, chunk, bg_files, ctx),
+                     out.xyz_crop_dir(cfg.split, chunk)],
+                    run=lambda: render_chunk(ws, source, chunk, ctx),
                     seed=cfg.seed)
 
     n_chunks = math.ceil(source.n / cfg.chunk_size)

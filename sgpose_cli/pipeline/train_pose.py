@@ -71,6 +71,9 @@ def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values:
 
     def run() -> dict:
         tr = PoseTraining(root, out, cfg, classes)
+        if tr.set_aside:
+            ctx.log(f"train-pose {root.name}: the checkpoint was of another config; kept as "
+                    f"{tr.set_aside}, training from iteration 0")
         if tr.resumed_at:
             ctx.log(f"train-pose {root.name}: resuming at iteration {tr.resumed_at}/"
                     f"{cfg.iterations} from {tr.ckpt}")

@@ -5,18 +5,24 @@ xyz_crop/, models/ made from the reconstructions)."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-import pickle
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Generic, TypeVar
 
 import numpy as np
+import torch
 
-from sgpose_cli.bop import io
+from sgpose_cli.backgrounds import procedural
+from sgpose_cli.bop import io, xyz_crop
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError
-from sgpose_cli.generate.export import read_point_cloud
+from sgpose_cli.geometry import roi as groi
+from sgpose_cli.geometry.camera import clip_xywh
+from sgpose_cli.geometry.symmetry import TRAIN_SYM_DISC_STEP, symmetry_rotations
 from sgpose_cli.pose import geometry as pg
+from sgpose_cli.splat.point_cloud import read_point_cloud
 
 MIN_VISIB_PX = 32        # GDRNPP drops instances with a smaller visible area
 MIN_VISIB_FRACT = 0.1
@@ -76,21 +82,9 @@ def load_models(root: Path, obj_ids: list[int], regions: int, n_points: int = 10
         size = np.array([e["size_x"], e["size_y"], e["size_z"]]) / 1000.0
         sample = pts[rng.choice(len(pts), n_points, replace=len(pts) < n_points)]
         out[o] = ObjectModel(o, sample, lo, np.maximum(size, 1e-6), e["diameter"] / 1000.0,
-                             pg.farthest_points(pts, regions), symmetry_rotations(e))
+                             pg.farthest_points(pts, regions),
+                             symmetry_rotations(e, TRAIN_SYM_DISC_STEP))
     return out
-
-
-def symmetry_rotations(entry: dict, step_deg: float = 10.0) -> np.ndarray:
-    """(S,3,3) the identity, the discrete symmetries and the continuous ones sampled every
-    step_deg (bop_toolkit `misc.get_symmetry_transformations`, rotations only)."""
-    from sgpose_cli.geometry.rotations import axis_angle_matrix
-    Rs = [np.eye(3)]
-    for m in entry.get("symmetries_discrete", []):
-        Rs.append(np.asarray(m, float).reshape(4, 4)[:3, :3])
-    for c in entry.get("symmetries_continuous", []):
-        for a in np.arange(step_deg, 360.0, step_deg):
-            Rs.append(axis_angle_matrix(np.radians(a), np.asarray(c["axis"], float)))
-    return np.stack(Rs)
 
 
 def index_instances(root: Path, splits: list[str], obj_ids: list[int] | None = None
@@ -144,6 +138,50 @@ def colour_augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(x, 0, 1).astype(np.float32)
 
 
+A = TypeVar("A", np.ndarray, torch.Tensor)
+
+
+@dataclass
+class RoiBatch(Generic[A]):
+    """The network's inputs, the targets (`gt_`) and the ROI geometry of a batch of B ROIs,
+    torch tensors once stacked (`stack`); one sample (`RoiDataset.sample`) holds the numpy
+    arrays without the B axis. S = in_res, M = S / 4 (the output maps); the ROI is the square
+    (center, scale) of the image zoomed onto S px (`geometry.roi.crop`). The network's outputs
+    are the `out_` keys of `GDRNet.forward`."""
+
+    roi: A          # (B,3,S,S) float32 RGB in [0, 1]
+    coord2d: A      # (B,2,M,M) float32 image coordinates u / W, v / H
+    cls: A          # (B,) int64 class index (into the model's classes)
+    gt_vis: A       # (B,M,M) bool visible mask (and on the model)
+    gt_full: A      # (B,M,M) bool full (amodal) mask
+    gt_xyz: A       # (B,3,M,M) float32 model coordinates normalised to the box, [0, 1]
+    gt_region: A    # (B,M,M) int64 surface region, 1..R (0 off the object)
+    gt_R: A         # (B,3,3) float32 rotation model -> camera
+    gt_t: A         # (B,3) float32 translation, m
+    gt_site: A      # (B,3) float32 SITE (dx, dy in box sizes, dz = t_z / ratio)
+    K: A            # (B,3,3) float32 intrinsics of the full image, px
+    center: A       # (B,2) float32 ROI centre, px
+    box_wh: A       # (B,2) float32 the box's width and height, px
+    ratio: A        # (B,) float32 M / scale
+    scale: A        # (B,) float32 ROI side in the image, px
+
+    @staticmethod
+    def stack(samples: list[RoiBatch[np.ndarray]]) -> RoiBatch[torch.Tensor]:
+        """Samples stacked as tensors (bool and int kept, floats as float32)."""
+        out = {}
+        for f in dataclasses.fields(RoiBatch):
+            a = np.stack([getattr(s, f.name) for s in samples])
+            out[f.name] = torch.as_tensor(a if a.dtype.kind in "bi" else a.astype(np.float32))
+        return RoiBatch(**out)
+
+    def select(self, idx) -> RoiBatch:
+        """The ROIs idx (an index array or tensor) of a stacked batch."""
+        return RoiBatch(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
+
+    def __len__(self) -> int:
+        return len(self.cls)
+
+
 class RoiDataset:
     """ROI samples of an export's instances; `sample(i, rng)` gives one, augmented when rng is
     given (training) and plain at test."""
@@ -158,63 +196,44 @@ class RoiDataset:
     def __len__(self) -> int:
         return len(self.items)
 
-    def _files(self, it: Instance):
-        sd = self.root / it.split / f"{it.scene:06d}"
-        name = f"{it.im_id:06d}_{it.gt_id:06d}"
-        rgb = next(p for p in (sd / "rgb" / f"{it.im_id:06d}.jpg",
-                               sd / "rgb" / f"{it.im_id:06d}.png") if p.is_file())
-        return (sd, name, rgb,
-                self.root / "xyz_crop" / it.split / f"{it.scene:06d}" / f"{name}-xyz.pkl")
-
-    def sample(self, i: int, rng: np.random.Generator | None) -> dict[str, np.ndarray]:
-        """One sample's inputs and targets (float32 arrays)."""
+    def sample(self, i: int, rng: np.random.Generator | None) -> RoiBatch[np.ndarray]:
+        """One ROI's inputs and targets (numpy, no batch axis)."""
         it = self.items[i]
-        sd, name, rgb_path, xyz_path = self._files(it)
-        img = io.read_image(rgb_path).astype(np.float32) / 255.0
+        ds = io.BopDataset(self.root, must_exist=False)
+        img = io.read_image(ds.rgb_path(it.split, it.scene, it.im_id)).astype(np.float32) / 255.0
         h, w = img.shape[:2]
-        vis = io.read_mask(sd / "mask_visib" / f"{name}.png")
-        full = io.read_mask(sd / "mask" / f"{name}.png")
-        crop = pickle.loads(xyz_path.read_bytes())
-        xyz = np.zeros((h, w, 3), np.float32)
-        x1, y1, x2, y2 = crop["xyxy"]
-        xyz[y1:y2 + 1, x1:x2 + 1] = crop["xyz_crop"].astype(np.float32)
-        box = it.bbox_obj.copy()
-        box[2:] = np.minimum(box[:2] + box[2:], [w - 1, h - 1]) - np.maximum(box[:2], 0)
-        box[:2] = np.maximum(box[:2], 0)                     # amodal, clipped to the image
+        vis = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id, visib=True))
+        full = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id))
+        xyz = xyz_crop.full_map(xyz_crop.load(ds.xyz_crop_path(it.split, it.scene, it.im_id,
+                                                                it.gt_id)), h, w)
+        box = clip_xywh(it.bbox_obj, w, h)                   # amodal, clipped to the image
         c, s = pg.roi_box(box, (w, h), rng if self.aug else None)
         m = self.models[it.obj_id]
         out_r = self.out_res
-        xyz_roi = pg.crop(xyz, c, s, out_r, nearest=True)
+        xyz_roi = groi.crop(xyz, c, s, out_r, nearest=True)
         obj = np.abs(xyz_roi).sum(-1) > 0
         d = np.linalg.norm(xyz_roi[..., None, :] - m.fps[None, None], axis=-1)
         region = np.where(obj, np.argmin(d, -1) + 1, 0)
         ratio = out_r / s
-        roi = pg.crop(img, c, s, self.in_res)
+        roi = groi.crop(img, c, s, self.in_res)
         if rng is not None and self.aug and rng.random() < self.bg_prob:   # at ROI size: cheap
-            from sgpose_cli.generate.backgrounds import procedural
-            fg = pg.crop(full.astype(np.uint8), c, s, self.in_res, nearest=True) > 0
+            fg = groi.crop(full.astype(np.uint8), c, s, self.in_res, nearest=True) > 0
             bg = procedural(rng, self.in_res, self.in_res).astype(np.float32) / 255.0
             roi = np.where(fg[..., None], roi, bg)
         if rng is not None and self.aug and rng.random() < self.colour_prob:
             roi = colour_augment(roi, rng)
-        return {
-            "roi": roi.transpose(2, 0, 1),
-            "coord2d": pg.crop(coord2d(w, h), c, s, out_r, nearest=True).transpose(2, 0, 1),
-            "vis": (pg.crop(vis.astype(np.uint8), c, s, out_r, nearest=True) > 0) & obj,
-            "full": pg.crop(full.astype(np.uint8), c, s, out_r, nearest=True) > 0,
-            "xyz": np.where(obj[..., None], (xyz_roi - m.lo) / m.size, 0).transpose(2, 0, 1),
-            "region": region.astype(np.int64), "cls": np.int64(self.classes.index(it.obj_id)),
-            "R": it.R, "t": it.t, "K": it.K, "center": c, "box_wh": box[2:].copy(),
-            "ratio": np.float64(ratio), "scale": np.float64(s),
-            "site": pg.site_encode(it.t, it.K, c, np.maximum(box[2:], 1.0), ratio),
-        }
+        return RoiBatch(
+            roi=roi.transpose(2, 0, 1),
+            coord2d=groi.crop(coord2d(w, h), c, s, out_r, nearest=True).transpose(2, 0, 1),
+            cls=np.int64(self.classes.index(it.obj_id)),
+            gt_vis=(groi.crop(vis.astype(np.uint8), c, s, out_r, nearest=True) > 0) & obj,
+            gt_full=groi.crop(full.astype(np.uint8), c, s, out_r, nearest=True) > 0,
+            gt_xyz=np.where(obj[..., None], (xyz_roi - m.lo) / m.size, 0).transpose(2, 0, 1),
+            gt_region=region.astype(np.int64), gt_R=it.R, gt_t=it.t,
+            gt_site=pg.site_encode(it.t, it.K, c, np.maximum(box[2:], 1.0), ratio),
+            K=it.K, center=c, box_wh=box[2:].copy(), ratio=np.float64(ratio),
+            scale=np.float64(s))
 
-    def batch(self, idx: list[int], rng: np.random.Generator | None) -> dict:
-        """Stacked samples as tensors."""
-        import torch
-        ss = [self.sample(i, rng) for i in idx]
-        out = {}
-        for k in ss[0]:
-            a = np.stack([s[k] for s in ss])
-            out[k] = torch.as_tensor(a if a.dtype.kind in "bi" else a.astype(np.float32))
-        return out
+    def batch(self, idx: list[int], rng: np.random.Generator | None) -> RoiBatch[torch.Tensor]:
+        """The samples idx stacked as tensors."""
+        return RoiBatch.stack([self.sample(i, rng) for i in idx])

@@ -1,6 +1,7 @@
 """Pose parametrisations of GDR-Net / GDRNPP: the continuous 6D rotation (Zhou et al. 2019) as
 an allocentric rotation, the scale-invariant translation (SITE), dynamic zoom-in ROI boxes and
-their affine crops (GDRNPP `core/utils/data_utils.py`, `lib/pysixd/RT_transform.py`).
+their crops (GDRNPP `core/utils/data_utils.py`, `lib/pysixd/RT_transform.py`); the crop itself
+and its intrinsics are `geometry.roi`'s.
 
 Conventions: OpenCV camera, row-major R, translations in metres inside the network code.
 """
@@ -9,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+
+from sgpose_cli.geometry.camera import project_centre
 
 EPS = 1e-8
 
@@ -62,8 +65,7 @@ def site_encode(t: np.ndarray, K: np.ndarray, center: np.ndarray, box_wh: np.nda
     """SITE (dx, dy, dz) of translation t (3,) m: dx = (o_x - c_x) / w, dy = (o_y - c_y) / h
     with o = the projected object centre, c the ROI centre, (w, h) the box size, and
     dz = t_z / r with r = output size / ROI scale."""
-    o = K @ t
-    o = o[:2] / o[2]
+    o = project_centre(K, t)
     return np.array([(o[0] - center[0]) / box_wh[0], (o[1] - center[1]) / box_wh[1],
                      t[2] / resize_ratio])
 
@@ -93,25 +95,6 @@ def roi_box(bbox_xywh: np.ndarray, im_wh: tuple[int, int], rng: np.random.Genera
         c = c + np.array([w, h]) * shift_ratio * rng.uniform(-1, 1, 2)
         s = s * (1 + scale_ratio * rng.uniform(-1, 1))
     return c, float(min(s * pad, max(im_wh)))
-
-
-def crop_matrix(center: np.ndarray, scale: float, out_size: int) -> np.ndarray:
-    """(2,3) affine map from the image square [centre +- scale/2] to an out_size crop (the
-    CenterNet-style `get_affine_transform` of GDRNPP, no rotation)."""
-    s = out_size / scale
-    return np.array([[s, 0.0, out_size / 2 - s * center[0]],
-                     [0.0, s, out_size / 2 - s * center[1]]])
-
-
-def crop(img: np.ndarray, center: np.ndarray, scale: float, out_size: int,
-         nearest: bool = False) -> np.ndarray:
-    """The ROI of an image, mask or XYZ map (INTER_NEAREST for masks and XYZ)."""
-    import cv2
-
-    M = crop_matrix(center, scale, out_size)
-    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    return cv2.warpAffine(img, M, (out_size, out_size), flags=flags,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def farthest_points(points: np.ndarray, n: int, init_center: bool = True) -> np.ndarray:

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sgpose_cli.geometry import roi as groi
 from sgpose_cli.pose import geometry as pg
 from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import coord2d
@@ -74,18 +75,18 @@ def forward_roi(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
     cfg = model.cfg
     c, s = pg.roi_box(bbox_xywh, (w, h), None)
     out_r = cfg.in_res // 4
-    roi = pg.crop(img, c, s, cfg.in_res).transpose(2, 0, 1)
-    c2d = pg.crop(coord2d(w, h), c, s, out_r, nearest=True)
+    roi = groi.crop(img, c, s, cfg.in_res).transpose(2, 0, 1)
+    c2d = groi.crop(coord2d(w, h), c, s, out_r, nearest=True)
     cls = torch.as_tensor([model.classes.index(obj_id)])
     out = model.net(torch.as_tensor(roi)[None], torch.as_tensor(c2d.transpose(2, 0, 1))[None],
                     cls)
     box_wh = np.maximum(np.asarray(bbox_xywh[2:], float), 1.0)
-    t = pg.site_decode(out["site"], torch.as_tensor(K[None]), torch.as_tensor(c[None]),
+    t = pg.site_decode(out["out_site"], torch.as_tensor(K[None]), torch.as_tensor(c[None]),
                        torch.as_tensor(box_wh[None]), torch.as_tensor([out_r / s]))
-    R = pg.allo_to_ego(pg.rot6d_to_matrix(out["rot6d"].double()), t.double())[0].numpy()
-    xyz = torch.sigmoid(out["xyz"][0]).numpy().transpose(1, 2, 0) * model.size[obj_id] + \
+    R = pg.allo_to_ego(pg.rot6d_to_matrix(out["out_rot6d"].double()), t.double())[0].numpy()
+    xyz = torch.sigmoid(out["out_xyz"][0]).numpy().transpose(1, 2, 0) * model.size[obj_id] + \
         model.lo[obj_id]
-    return {"vis": torch.sigmoid(out["vis"][0]).numpy(), "xyz": xyz,
+    return {"vis": torch.sigmoid(out["out_vis"][0]).numpy(), "xyz": xyz,
             "uv": c2d * np.array([w, h]), "R": R, "t": t[0].numpy(), "center": c, "scale": s}
 
 

@@ -10,13 +10,15 @@ import torch
 import torch.nn.functional as F
 
 from sgpose_cli.pose import geometry as pg
+from sgpose_cli.pose.data import RoiBatch
 
 
-def predicted_pose(out: dict, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-    """(R ego (B,3,3), t (B,3) m) of Patch-PnP's outputs for the batch's ROIs."""
-    t = pg.site_decode(out["site"], batch["K"], batch["center"],
-                       batch["box_wh"].clamp_min(1.0), batch["ratio"])
-    return pg.allo_to_ego(pg.rot6d_to_matrix(out["rot6d"]), t), t
+def predicted_pose(out: dict, batch: RoiBatch) -> tuple[torch.Tensor, torch.Tensor]:
+    """(R ego (B,3,3), t (B,3) m) of Patch-PnP's outputs (out_rot6d, out_site) for the
+    batch's ROIs."""
+    t = pg.site_decode(out["out_site"], batch.K, batch.center, batch.box_wh.clamp_min(1.0),
+                       batch.ratio)
+    return pg.allo_to_ego(pg.rot6d_to_matrix(out["out_rot6d"]), t), t
 
 
 def point_matching(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor,
@@ -33,21 +35,22 @@ def point_matching(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tenso
     return torch.stack(losses).mean()
 
 
-def gdrn_losses(out: dict, batch: dict, points: torch.Tensor, syms: list[torch.Tensor]
+def gdrn_losses(out: dict, batch: RoiBatch, points: torch.Tensor, syms: list[torch.Tensor]
                 ) -> dict[str, torch.Tensor]:
-    """Every loss term (a dict of scalars; their sum is the training loss)."""
-    vis = batch["vis"].float()
+    """Every loss term (a dict of scalars; their sum is the training loss) of the network's
+    outputs `out` against the batch's targets."""
+    vis = batch.gt_vis.float()
     n_vis = vis.sum().clamp_min(1.0)
-    xyz = (torch.sigmoid(out["xyz"]) - batch["xyz"]).abs() * vis[:, None]
-    region = F.cross_entropy(out["region"], batch["region"], reduction="none") * vis
+    xyz = (torch.sigmoid(out["out_xyz"]) - batch.gt_xyz).abs() * vis[:, None]
+    region = F.cross_entropy(out["out_region"], batch.gt_region, reduction="none") * vis
     R, _ = predicted_pose(out, batch)
     return {
         "xyz": xyz.sum() / n_vis,
-        "mask": (torch.sigmoid(out["vis"]) - vis).abs().mean(),
-        "mask_full": (torch.sigmoid(out["full"]) - batch["full"].float()).abs().mean(),
+        "mask": (torch.sigmoid(out["out_vis"]) - vis).abs().mean(),
+        "mask_full": (torch.sigmoid(out["out_full"]) - batch.gt_full.float()).abs().mean(),
         "region": region.sum() / n_vis,
-        "pm": point_matching(R, batch["R"], points, syms),
-        **site_losses(out["site"], batch["site"]),
+        "pm": point_matching(R, batch.gt_R, points, syms),
+        **site_losses(out["out_site"], batch.gt_site),
     }
 
 

@@ -95,7 +95,8 @@ class GeometryHead(nn.Module):
         y = self.out(self.up(x))
         b, _, h, w = y.shape
         y = y.view(b, -1, self.per_class, h, w)[torch.arange(b), cls]
-        return {"vis": y[:, 0], "full": y[:, 1], "xyz": y[:, 2:5], "region": y[:, 5:]}
+        return {"out_vis": y[:, 0], "out_full": y[:, 1], "out_xyz": y[:, 2:5],
+                "out_region": y[:, 5:]}
 
 
 class PatchPnP(nn.Module):
@@ -121,9 +122,10 @@ class PatchPnP(nn.Module):
 
 
 class GDRNet(nn.Module):
-    """ROI (B,3,in,in) in [0,1], 2D coordinates (B,2,out,out) and class (B) -> every output:
-    vis, full (B,out,out) raw mask scores, xyz (B,3,out,out) normalised coordinates, region
-    (B,R+1,out,out) logits, rot6d (B,6) allocentric, site (B,3)."""
+    """ROI (B,3,in,in) in [0,1], 2D coordinates (B,2,out,out) and class (B) -> every output,
+    keyed `out_` (the targets of `pose.data.RoiBatch` are `gt_`): out_vis, out_full
+    (B,out,out) raw mask scores, out_xyz (B,3,out,out) normalised coordinates (logits),
+    out_region (B,R+1,out,out) logits, out_rot6d (B,6) allocentric, out_site (B,3)."""
 
     def __init__(self, shape: NetShape):
         super().__init__()
@@ -135,5 +137,5 @@ class GDRNet(nn.Module):
     def forward(self, roi: torch.Tensor, coord2d: torch.Tensor, cls: torch.Tensor
                 ) -> dict[str, torch.Tensor]:
         out = self.head(self.backbone(roi), cls)
-        out["rot6d"], out["site"] = self.pnp(out["xyz"], coord2d, out["region"])
+        out["out_rot6d"], out["out_site"] = self.pnp(out["out_xyz"], coord2d, out["out_region"])
         return out

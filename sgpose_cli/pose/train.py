@@ -21,7 +21,7 @@ import torch
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose.config import PoseConfig
-from sgpose_cli.pose.data import RoiDataset, index_instances, load_models
+from sgpose_cli.pose.data import RoiBatch, RoiDataset, index_instances, load_models
 from sgpose_cli.pose.losses import gdrn_losses, predicted_pose
 from sgpose_cli.pose.net import GDRNet, NetShape
 from sgpose_cli.steps.atomic import atomic_write_bytes
@@ -88,6 +88,7 @@ class PoseTraining:
                                      weight_decay=cfg.weight_decay)
         self.it, self.elapsed, self.log, self.val_log = 0, 0.0, [], []
         self.ckpt = self.out / "ckpt" / "last.pt"
+        self.set_aside: Path | None = None
         self.resumed_at = self._resume()
         self.points = {o: torch.as_tensor(m.points, dtype=torch.float32)
                        for o, m in self.models.items()}
@@ -95,10 +96,15 @@ class PoseTraining:
                      for o, m in self.models.items()}
 
     def _resume(self) -> int:
+        """The iteration of the checkpoint under this config, loaded (0 without one). A
+        checkpoint of another config is renamed to last-<its hash>.pt (`set_aside`), so the
+        fresh run's first save does not overwrite it."""
         if not self.ckpt.is_file():
             return 0
         st = torch.load(self.ckpt, weights_only=False)
         if st.get("hash") != config_hash(self.cfg, self.classes):
+            self.set_aside = self.ckpt.with_name(f"last-{st.get('hash') or 'unknown'}.pt")
+            self.ckpt.replace(self.set_aside)
             return 0
         self.net.load_state_dict(st["net"])
         self.opt.load_state_dict(st["opt"])
@@ -121,20 +127,20 @@ class PoseTraining:
         ds = self.ds_real if use_real else self.ds_syn
         return ds, rng.integers(0, len(ds), self.cfg.batch).tolist(), rng
 
-    def load_batch(self, it: int) -> dict:
+    def load_batch(self, it: int) -> RoiBatch:
         """Iteration it's batch (a function of the seed and it alone)."""
         ds, idx, rng = self._draw(it)
         return ds.batch(idx, rng)
 
-    def step(self, it: int, batch: dict | None = None) -> dict[str, float]:
+    def step(self, it: int, batch: RoiBatch | None = None) -> dict[str, float]:
         """One optimiser step on iteration it's batch (loaded here when not given); returns
         the loss terms."""
         batch = self.load_batch(it) if batch is None else batch
         for g in self.opt.param_groups:
             g["lr"] = self.cfg.lr * lr_factor(it - 1, self.cfg)
         self.net.train()
-        out = self.net(batch["roi"], batch["coord2d"], batch["cls"])
-        objs = [self.classes[c] for c in batch["cls"].tolist()]
+        out = self.net(batch.roi, batch.coord2d, batch.cls)
+        objs = [self.classes[c] for c in batch.cls.tolist()]
         terms = gdrn_losses(out, batch, torch.stack([self.points[o] for o in objs]),
                             [self.syms[o] for o in objs])
         loss = sum(v * (self.cfg.pm_weight if k == "pm" else 1.0) for k, v in terms.items())
@@ -154,11 +160,11 @@ class PoseTraining:
         hits, errs = [], []
         for i0 in range(0, len(idx), 16):
             batch = self.ds_val.batch(idx[i0:i0 + 16], None)
-            out = self.net(batch["roi"], batch["coord2d"], batch["cls"])
+            out = self.net(batch.roi, batch.coord2d, batch.cls)
             R, t = predicted_pose(out, batch)
             for b in range(len(R)):
-                m = self.models[self.classes[int(batch["cls"][b])]]
-                Rg, tg = batch["R"][b].numpy(), batch["t"][b].numpy()
+                m = self.models[self.classes[int(batch.cls[b])]]
+                Rg, tg = batch.gt_R[b].numpy(), batch.gt_t[b].numpy()
                 hits.append(add_recall(R[b].numpy(), t[b].numpy(), Rg, tg, m.points,
                                        m.diameter))
                 errs.append(geodesic_deg(R[b].numpy(), Rg))
@@ -178,7 +184,7 @@ class PoseTraining:
                     nxt = pool.submit(self.load_batch, self.it + 2)
                 self._iterate(batch, t0, progress)
 
-    def _iterate(self, batch: dict, t0: float, progress: Callable[[dict], None] | None
+    def _iterate(self, batch: RoiBatch, t0: float, progress: Callable[[dict], None] | None
                  ) -> None:
         """Train on the next iteration's batch (timed from t0), then log, validate and
         checkpoint."""

@@ -1,7 +1,8 @@
 """Training views: object crops of the selected images with background masked out, K exact.
 
-Crop [x0, y0, x0 + w) x [y0, y0 + h) resized by s: fx' = s fx, cx' = s (cx - x0 + 0.5) - 0.5
-(integer pixel centres, as OpenCV and bop_toolkit use them). Poses are converted to metres here.
+Crop [x0, y0, x0 + w) x [y0, y0 + h) resized by s with cv2.resize: K' = `geometry.roi.warp_K`
+of `resize_matrix(x0, y0, s)` (fx' = s fx, cx' = s (cx - x0 + 0.5) - 0.5 at integer pixel
+centres). Poses are converted to metres here.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 
 from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.geometry.roi import resize_matrix, warp_K
 
 
 @dataclass
@@ -39,16 +41,6 @@ def crop_box(mask: np.ndarray, pad: float) -> tuple[int, int, int]:
     side = int(np.ceil(max(x1 - x0, y1 - y0) * (1 + 2 * pad)))
     cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
     return int(np.floor(cx - side / 2)), int(np.floor(cy - side / 2)), side
-
-
-def crop_K(K: np.ndarray, x0: int, y0: int, s: float) -> np.ndarray:
-    """Intrinsics of a crop starting at (x0, y0) resized by s (integer pixel centres)."""
-    Kc = np.array(K, dtype=np.float64)
-    Kc[0, 0] *= s
-    Kc[1, 1] *= s
-    Kc[0, 2] = s * (K[0, 2] - x0 + 0.5) - 0.5
-    Kc[1, 2] = s * (K[1, 2] - y0 + 0.5) - 0.5
-    return Kc
 
 
 def _crop(img: np.ndarray, x0: int, y0: int, side: int) -> np.ndarray:
@@ -87,7 +79,7 @@ def load_view(ds_root: Path, rec: dict[str, Any], resolution: int, pad: float,
     x0, y0, side = crop_box(full | vis, pad)
     size = crop_size(side, resolution, min_resolution)
     s = size / side
-    K = crop_K(np.asarray(rec["cam_K"], float).reshape(3, 3), x0, y0, s)
+    K = warp_K(np.asarray(rec["cam_K"], float).reshape(3, 3), resize_matrix(x0, y0, s))
     ci = _crop(img, x0, y0, side)
     cv = _crop(vis.astype(np.float32), x0, y0, side)
     cf = _crop(full.astype(np.float32), x0, y0, side)

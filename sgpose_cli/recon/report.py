@@ -18,7 +18,7 @@ from sgpose_cli.recon.render import render
 @torch.no_grad()
 def heldout_scores(model: Surfels, degree: int, views: list[View]) -> dict[str, float]:
     """Mean PSNR / SSIM inside the visible mask and mask IoU (alpha > 0.5) of held-out views."""
-    from sgpose_cli.metrics.recon_metrics import mask_iou
+    from sgpose_cli.metrics.masks import mask_iou
 
     if not views:
         return {}

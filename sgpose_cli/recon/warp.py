@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sgpose_cli.geometry.camera import backproject_pixels
+from sgpose_cli.geometry.camera import backproject_pixels, nearest_pixels
 from sgpose_cli.geometry.rotations import euler_xyz_matrix
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
@@ -37,14 +37,9 @@ def forward_warp(image: np.ndarray, depth: np.ndarray, valid: np.ndarray, K: np.
     ys, xs = np.nonzero(valid & (depth > 0))
     d = depth[ys, xs]
     Xo = backproject_pixels(xs, ys, d, K, R, t)
-    X2 = Xo @ R2.T + t2
-    ok = X2[:, 2] > 1e-6
-    uvw = X2 @ K.T
-    u = np.round(uvw[:, 0] / np.where(ok, uvw[:, 2], 1)).astype(np.int64)
-    v = np.round(uvw[:, 1] / np.where(ok, uvw[:, 2], 1)).astype(np.int64)
-    ok &= (u >= 0) & (v >= 0) & (u < w) & (v < h)
+    ok, u, v, z = nearest_pixels(Xo, K, R2, t2, w, h)
     lin = v[ok] * w + u[ok]
-    z = X2[ok, 2]
+    z = z[ok]
     src = np.nonzero(ok)[0]
     zbuf = np.full(h * w, np.inf)
     np.minimum.at(zbuf, lin, z)

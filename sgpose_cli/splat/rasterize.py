@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from sgpose_cli.geometry.roi import window_K
 from sgpose_cli.splat.constants import FAR_N, NEAR_N
 from sgpose_cli.splat.project import project
 
@@ -101,14 +102,14 @@ def render_full(means, quats, scales, opacities, colors, K, R, t, width: int, he
                 band: int = 120, **kw) -> dict[str, torch.Tensor]:
     """No-grad render of a large frame in horizontal bands of `band` rows (bounded memory).
 
-    Each band is a window of the same camera (cy shifted), so the maps equal one full render.
+    Each band is a window of the same camera (`geometry.roi.window_K`), so the maps equal one
+    full render.
     """
     K = torch.as_tensor(K)
     parts = []
     for y0 in range(0, height, band):
         h = min(band, height - y0)
-        Kb = K.clone().to(means.dtype)
-        Kb[1, 2] -= y0
+        Kb = window_K(K.to(means.dtype), 0, y0)
         parts.append(rasterize_surfels(means, quats, scales, opacities, colors, Kb, R, t, width,
                                        h, **kw))
     out = {}

@@ -1,0 +1,62 @@
+"""The point-cloud models of an export (`models/obj_XXXXXX.ply`, mm): an object Gaussian's
+opaque surfel centres with their normals and colours, as a binary PLY of vertices only. They
+stand in for the CAD model wherever a BOP tool needs one; a file with faces is a mesh, and
+`read_point_cloud` refuses it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.splat.object_gaussian import ObjectGaussian
+from sgpose_cli.splat.ply import SplatModel, parse_header, vertex_data
+from sgpose_cli.splat.sh import C0 as SH_C0
+from sgpose_cli.steps.atomic import atomic_write_bytes
+
+
+def write_point_cloud(path: Path, obj: ObjectGaussian) -> np.ndarray:
+    """A binary PLY of the object's opaque centres (mm) with normals and colours; returns the
+    points (mm)."""
+    keep = obj.opacities >= 0.5
+    if keep.sum() < 16:
+        keep = np.ones_like(keep)
+    pts = obj.means[keep] * 1000.0
+    nrm = SplatModel(obj.means[keep], obj.quats[keep], obj.scales[keep], obj.opacities[keep],
+                     obj.sh[keep]).normals()
+    rgb = np.clip((SH_C0 * obj.sh[keep, 0] + 0.5) * 255, 0, 255).astype(np.uint8)
+    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"),
+                   ("nz", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    arr = np.zeros(len(pts), dt)
+    for i, k in enumerate(("x", "y", "z")):
+        arr[k] = pts[:, i]
+        arr["n" + k] = nrm[:, i]
+    arr["red"], arr["green"], arr["blue"] = rgb.T
+    head = ["ply", "format binary_little_endian 1.0",
+            "comment sgpose point cloud of a reconstruction (opaque surfel centres), mm",
+            f"element vertex {len(pts)}"] + \
+        [f"property {'float' if dt[k] == np.float32 else 'uchar'} {k}" for k in dt.names] + \
+        ["end_header"]
+    atomic_write_bytes(path, ("\n".join(head) + "\n").encode() + arr.tobytes())
+    return pts
+
+
+def read_point_cloud(path: Path) -> np.ndarray:
+    """(N,3) points (mm) of an exported model: a binary PLY of vertices only. A file with
+    faces is a mesh, not a reconstruction, and is refused (exit 3): the pose network trains on
+    the object Gaussians' point clouds alone."""
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidInputError(path, "model point cloud is missing")
+    raw = path.read_bytes()
+    props, n, _, offset, counts = parse_header(path, raw)
+    for element, count in counts.items():
+        if element != "vertex" and count > 0:
+            raise InvalidInputError(path, f"has {count} {element}s: a mesh, not an exported "
+                                          "reconstruction")
+    for need in ("x", "y", "z"):
+        if need not in (nm for nm, _ in props):
+            raise InvalidInputError(path, "missing property", key=need)
+    data = vertex_data(path, raw, props, n, offset)
+    return np.stack([data[k].astype(np.float64) for k in ("x", "y", "z")], 1)
