@@ -52,6 +52,27 @@ echo "== train-pose: the GDR-Net-style network on the export (tiny preset: a smo
 $SG train-pose --dataset "$WS/bop/example" --preset tiny
 echo "== eval --model: its poses on the real test images (oracle boxes), scored as eval --results"
 $SG eval --dataset "$DS" --model "$WS/pose/example" --oracle-boxes
+echo "== eval --model --refine: the same poses refined on the object Gaussians with the network's masks"
+$SG eval --dataset "$DS" --model "$WS/pose/example" --oracle-boxes --refine
+echo "== refine: GT poses moved by 6 deg / 10 mm (6 images), refined with the GT masks (oracle) and scored"
+python - "$DS" "$WS/results/gtmoved_example-test.csv" <<'PY'
+import sys
+from pathlib import Path
+import numpy as np
+from sgpose_cli.bop.results import format_results
+from sgpose_cli.geometry.rotations import axis_angle_matrix
+from sgpose_cli.metrics.evaluate import gt_as_results
+rng = np.random.default_rng(0)
+ests = [e for e in gt_as_results(Path(sys.argv[1]), "test") if e["im_id"] < 6]
+for e in ests:
+    ax, d = rng.normal(size=3), rng.normal(size=3)
+    e["R"] = axis_angle_matrix(np.radians(6), ax / np.linalg.norm(ax)) @ e["R"]
+    e["t"] = e["t"] + 10.0 * (d / np.linalg.norm(d)).reshape(3, 1)
+Path(sys.argv[2]).write_text(format_results(ests))
+PY
+$SG refine --dataset "$DS" --results "$WS/results/gtmoved_example-test.csv" --masks oracle
+$SG eval --dataset "$DS" --results "$WS/results/gtmoved_example-test.csv"
+$SG eval --dataset "$DS" --results "$WS/results/gtmoved-refined_example-test.csv"
 echo "== status"
 $SG status
 echo
@@ -64,4 +85,5 @@ echo "  training split   $WS/train_pbr/ (+ $WS/xyz_crop/train_pbr/, $WS/generate
 echo "  BOP export       $WS/bop/example/{train_pbr,train_real,xyz_crop,models,models_eval}"
 echo "  pose model       $WS/pose/example/{model.pt,train_curve.png,log.json}"
 echo "  pose results     $WS/results/sgpose-example-patch-pnp_example-test{.csv,_overlays.png}"
+echo "  refined poses    $WS/results/sgpose-example-patch-pnp-refined_example-test.csv, $WS/results/gtmoved-refined_example-test.csv"
 echo "  eval report      $WS/eval/gtshift_example-test/{summary.json,errors.csv,recall_curves.png}"

@@ -1,8 +1,8 @@
 """House rules checked over the source: CAD-free imports, short functions.
 
 CAD-free, in the imports: reconstruction (`recon/`), the splat rasterizer (`splat/`), view
-selection (`views/`) and the coming generation (`generate/`) and pose (`pose/`) packages never
-reach the GT mesh renderer (`meshrender/`) or the mesh loader.
+selection (`views/`), generation (`generate/`), the pose network (`pose/`) and refinement
+(`refine/`) never reach the GT mesh renderer (`meshrender/`) or the mesh loader.
 
 The check walks the package's import graph with `ast` (module-level and function-level imports
 alike, relative imports resolved) and follows it transitively, so a CAD-free module cannot reach
@@ -16,7 +16,7 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "sgpose_cli"
-CAD_FREE = ("recon", "splat", "views", "generate", "pose")
+CAD_FREE = ("recon", "splat", "views", "generate", "pose", "refine")
 FORBIDDEN_MODULES = ("sgpose_cli.meshrender",)
 FORBIDDEN_NAMES = {"load_ply", "model_path", "models_dir"}
 
@@ -122,7 +122,8 @@ NEVER_REACHES = {
     "bop": ("splat", "recon", "views", "generate", "pose", "metrics"),
     "splat": ("recon", "views", "generate", "pose", "metrics"),
     "generate": ("pose", "recon", "metrics"),
-    "pose": ("generate", "recon", "views", "metrics"),
+    "pose": ("generate", "recon", "views", "metrics", "refine"),
+    "refine": ("generate", "recon", "views", "metrics"),
 }
 
 

@@ -29,6 +29,9 @@ from sgpose_cli.cli.common import AppContext, split_objs, step_context, step_opt
               help="With --model: boxes from a BOP22 COCO or GDRNPP detection file.")
 @click.option("--solver", type=click.Choice(["patch-pnp", "ransac"]), default="patch-pnp",
               show_default=True, help="With --model: the pose from Patch-PnP or PnP-RANSAC.")
+@click.option("--refine", is_flag=True,
+              help="With --model: refine each pose on the workspace's object Gaussians with the "
+                   "network's masks (render-and-compare, as `sgpose refine`).")
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="Targets file [default: DATASET/test_targets_bop19.json, "
                                  "else every GT instance].")
@@ -41,7 +44,7 @@ from sgpose_cli.cli.common import AppContext, split_objs, step_context, step_opt
 @click.pass_context
 def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path | None,
              model_dir: Path | None, oracle_boxes: bool, detections: Path | None, solver: str,
-             targets_path: Path | None, objs: tuple[str, ...], out: Path | None,
+             refine: bool, targets_path: Path | None, objs: tuple[str, ...], out: Path | None,
              force: bool, dry_run: bool, as_json: bool, checksum: bool, wait: bool) -> None:
     """Score pose estimates (a results CSV, or a trained model's on the split's real images)
     against the dataset's GT as bop_toolkit does."""
@@ -52,10 +55,12 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
     sctx = step_context(app, force, dry_run, checksum, wait)
     if (results_path is None) == (model_dir is None):
         raise click.UsageError("give exactly one of --results FILE and --model DIR")
+    if refine and model_dir is None:
+        raise click.UsageError("--refine goes with --model (for a results CSV: sgpose refine)")
     if model_dir is not None:
         from sgpose_cli.pipeline.eval_model import run_eval_model
         run = run_eval_model(sctx, dataset, model_dir, split, oracle_boxes, detections, solver,
-                             out)
+                             out, refine)
     else:
         run = run_eval(sctx, dataset, results_path, split, targets_path, split_objs(objs), out)
     res, doc, label = run.results[0], run.outputs["doc"], run.outputs["labels"]

@@ -41,13 +41,14 @@ def _register() -> None:
     from sgpose_cli.cli.cmd_masks import masks_cmd
     from sgpose_cli.cli.cmd_pose import train_pose_cmd
     from sgpose_cli.cli.cmd_reconstruct import reconstruct_cmd
+    from sgpose_cli.cli.cmd_refine import refine_cmd
     from sgpose_cli.cli.cmd_render_view import render_view_cmd
     from sgpose_cli.cli.cmd_status import status_cmd, validate_cmd
     from sgpose_cli.cli.cmd_views import select_views_cmd
 
     for cmd in (make_example_cmd, validate_cmd, masks_cmd, select_views_cmd, reconstruct_cmd,
-                render_occluded_cmd, export_bop_cmd, train_pose_cmd, render_view_cmd, eval_cmd,
-                status_cmd):
+                render_occluded_cmd, export_bop_cmd, train_pose_cmd, eval_cmd, refine_cmd,
+                render_view_cmd, status_cmd):
         cli.add_command(cmd)
 
 

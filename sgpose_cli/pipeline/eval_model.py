@@ -17,6 +17,7 @@ from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.geometry.camera import box_iou_xywh
 from sgpose_cli.pipeline.common import StepContext, StepRun
 from sgpose_cli.pose.overlays import PoseOverlay, box_corners, overlay_sheet
+from sgpose_cli.refine.pose import Refiner
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.views.views_file import load_views, views_path
 
@@ -59,10 +60,28 @@ class ImageEstimates:
     times: list[float] = field(default_factory=list)
 
 
-def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets, solver: str
-                   ) -> ImageEstimates:
+def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray, o: int,
+                    solver: str) -> None:
+    """Refine one estimate in place with the network's own masks, from its pose and the other
+    solver's (R, t mm; the seconds added to time_s)."""
+    from sgpose_cli.pose.infer import image_masks, ransac_pose
+    from sgpose_cli.refine.pose import refine_pose
+    from sgpose_cli.refine.rgb import Observation
+
+    f = e["roi"]
+    hyps = [(e["R"], e["t"] / 1000.0)]
+    alt = ransac_pose(f, K) if solver == "patch-pnp" else (f["R"], f["t"])
+    if alt is not None:
+        hyps.append((alt[0], np.asarray(alt[1], float).ravel()))
+    vis, full = image_masks(f, *img_f.shape[:2])
+    r = refine_pose(refiner.objects[o], Observation(img_f, K, vis, full), hyps, refiner.cfg)
+    e["R"], e["t"], e["time_s"] = r.R, r.t * 1000.0, e["time_s"] + r.seconds
+
+
+def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets, solver: str,
+                   refiner: Refiner | None = None) -> ImageEstimates:
     """Estimates of the target objects `objs` in image im (img (H,W,3) uint8) of the scene:
-    every GT visible box, or the top detections, of each."""
+    every GT visible box, or the top detections, of each; refined when a refiner is given."""
     from sgpose_cli.pose.infer import estimate
 
     K, insts = scene.camera[im]["cam_K"], scene.gt[im]
@@ -74,6 +93,8 @@ def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets
                             "inst_count": n_inst})
         for box, s_box in _boxes(scene, im, insts, o, dets, n_inst):
             e = estimate(model, img_f, K, o, np.asarray(box, float), solver)
+            if refiner is not None:
+                refine_estimate(refiner, e, img_f, K, o, solver)
             res.rows.append({"scene_id": scene.scene_id, "im_id": im, "obj_id": o,
                              "score": e["score"] * s_box, "R": e["R"],
                              "t": e["t"].reshape(3, 1)})
@@ -97,6 +118,17 @@ def overlays_of(model, img: np.ndarray, scene, im: int, res: ImageEstimates
     return out
 
 
+def make_refiner(ctx: StepContext, classes: list[int]) -> Refiner:
+    """The refiner of `eval --model --refine`: every class's object Gaussian from the workspace
+    (exit 3 naming the missing one), the refine config (env > toml > defaults)."""
+    from sgpose_cli.refine.config import RefineConfig
+    from sgpose_cli.refine.calibrate import object_surfels
+    from sgpose_cli.steps.config import resolve_checked
+
+    cfg = resolve_checked("refine", RefineConfig(), {}, ctx.workspace, ctx.log)
+    return Refiner({o: object_surfels(ctx.workspace, o) for o in classes}, cfg)
+
+
 def _wanted(ds: io.BopDataset) -> dict[tuple[int, int], set[int]] | None:
     """Target objects by (scene, im) of the dataset's targets file; None without one."""
     tpath = ds.targets_path()
@@ -108,24 +140,12 @@ def _wanted(ds: io.BopDataset) -> dict[tuple[int, int], set[int]] | None:
     return wanted
 
 
-def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str = "test",
-                   oracle_boxes: bool = False, detections: Path | None = None,
-                   solver: str = "patch-pnp", out: Path | None = None) -> StepRun:
-    """Estimate and score; outputs: the eval document with this step's extras (`doc`) and the
-    dataset's object labels (`labels`)."""
+def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets, solver: str,
+                    refiner: Refiner | None) -> tuple[list, list, list, list, int, int]:
+    """(estimates, targets, seconds per instance, overlays, targets excluded as reconstruction
+    views, targets excluded as real training images) of every image of the split."""
     from sgpose_cli.bop.dataset import load_scene
-    from sgpose_cli.pipeline.evaluate import run_eval
-    from sgpose_cli.pose.infer import load_model
 
-    mp = Path(model_dir) / "model.pt"
-    if not mp.is_file():
-        raise InvalidInputError(mp, "no trained model (`sgpose train-pose` writes it)")
-    if oracle_boxes == (detections is not None):
-        from sgpose_cli.errors import UsageError
-        raise UsageError("give exactly one box source: --oracle-boxes or --detections FILE")
-    model = load_model(mp)
-    ds = io.BopDataset(dataset)
-    dets = load_detections(detections) if detections is not None else None
     wanted = _wanted(ds)
     used = used_views(ctx.workspace, model.classes)
     ests, overlays, times, targets, skipped, trained = [], [], [], [], 0, 0
@@ -143,14 +163,40 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
             if not want:
                 continue
             img = io.read_image(ds.rgb_path(split, sc, im))
-            res = estimate_image(model, img, scene, im, sorted(want), dets, solver)
+            res = estimate_image(model, img, scene, im, sorted(want), dets, solver, refiner)
             ests += res.rows
             targets += res.targets
             times += res.times
             if len(overlays) < 6:
                 overlays += overlays_of(model, img, scene, im, res)[:6 - len(overlays)]
+    return ests, targets, times, overlays, skipped, trained
+
+
+def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str = "test",
+                   oracle_boxes: bool = False, detections: Path | None = None,
+                   solver: str = "patch-pnp", out: Path | None = None, refine: bool = False
+                   ) -> StepRun:
+    """Estimate (and refine, on the workspace's object Gaussians) and score; outputs: the
+    eval document with this step's extras (`doc`) and the dataset's object labels
+    (`labels`)."""
+    from sgpose_cli.pipeline.evaluate import run_eval
+    from sgpose_cli.pose.infer import load_model
+
+    mp = Path(model_dir) / "model.pt"
+    if not mp.is_file():
+        raise InvalidInputError(mp, "no trained model (`sgpose train-pose` writes it)")
+    if oracle_boxes == (detections is not None):
+        from sgpose_cli.errors import UsageError
+        raise UsageError("give exactly one box source: --oracle-boxes or --detections FILE")
+    model = load_model(mp)
+    refiner = make_refiner(ctx, model.classes) if refine else None
+    ds = io.BopDataset(dataset)
+    dets = load_detections(detections) if detections is not None else None
+    ests, targets, times, overlays, skipped, trained = _estimate_split(
+        ctx, ds, split, model, dets, solver, refiner)
     # BOP's METHOD_DATASET-SPLIT name; the solver is part of the method (both can be kept)
-    name = f"sgpose-{Path(model_dir).name}-{solver}_{ds.root.name}-{split}"
+    name = f"sgpose-{Path(model_dir).name}-{solver}{'-refined' if refine else ''}_" \
+           f"{ds.root.name}-{split}"
     res_dir = ctx.workspace / "results"
     csv = res_dir / f"{name}.csv"
     atomic_write_text(csv, format_results(ests))
@@ -161,7 +207,7 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
     extras = {"results": str(csv), "targets": str(tfile), "excluded_reconstruction_views":
               skipped, "excluded_real_training_images": trained,
               "boxes": "oracle (GT bbox_visib)" if dets is None else str(detections),
-              "solver": solver, "instances": len(times),
+              "solver": solver, "refined": refine, "instances": len(times),
               "ms_per_instance": round(1000 * float(np.mean(times)), 2) if times else None,
               "overlays": str(res_dir / f"{name}_overlays.png")}
     return StepRun(run.results, {**run.outputs, "doc": {**run.outputs["doc"], **extras}})

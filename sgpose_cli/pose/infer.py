@@ -68,9 +68,10 @@ def load_model(path: Path) -> PoseModel:
 @torch.no_grad()
 def forward_roi(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
                 bbox_xywh: np.ndarray) -> dict[str, np.ndarray]:
-    """The network's reading of one box: vis (M,M) visible-mask probability, xyz (M,M,3) model
-    points (m), uv (M,M,2) their pixels in the image, and the Patch-PnP pose R (3,3), t (3,) m;
-    M = in_res / 4. img (H,W,3) float32 RGB in [0, 1]."""
+    """The network's reading of one box: vis and full (M,M) visible and full mask
+    probabilities, xyz (M,M,3) model points (m), uv (M,M,2) their pixels in the image, the
+    Patch-PnP pose R (3,3), t (3,) m, and the ROI (center, scale px); M = in_res / 4.
+    img (H,W,3) float32 RGB in [0, 1]."""
     h, w = img.shape[:2]
     cfg = model.cfg
     c, s = pg.roi_box(bbox_xywh, (w, h), None)
@@ -86,14 +87,38 @@ def forward_roi(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
     R = pg.allo_to_ego(pg.rot6d_to_matrix(out["out_rot6d"].double()), t.double())[0].numpy()
     xyz = torch.sigmoid(out["out_xyz"][0]).numpy().transpose(1, 2, 0) * model.size[obj_id] + \
         model.lo[obj_id]
-    return {"vis": torch.sigmoid(out["out_vis"][0]).numpy(), "xyz": xyz,
+    return {"vis": torch.sigmoid(out["out_vis"][0]).numpy(),
+            "full": torch.sigmoid(out["out_full"][0]).numpy(), "xyz": xyz,
             "uv": c2d * np.array([w, h]), "R": R, "t": t[0].numpy(), "center": c, "scale": s}
+
+
+def image_masks(f: dict, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(visible, full) mask probabilities (H,W float32) of a `forward_roi` reading, warped
+    from its ROI back onto the image (zero outside the ROI)."""
+    import cv2
+
+    m = f["vis"].shape[0]
+    M = groi.crop_matrix(f["center"], f["scale"], m)
+    back = lambda a: cv2.warpAffine(a.astype(np.float32), M, (width, height),  # noqa: E731
+                                    flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR)
+    return back(f["vis"]), back(f["full"])
+
+
+def ransac_pose(f: dict, K: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(R, t m) of PnP-RANSAC on a reading's correspondences inside its visible mask; None
+    below 6 pixels or 4 inliers."""
+    sel = f["vis"] > 0.5
+    if sel.sum() < 6:
+        return None
+    R, t, n = pg.pnp_ransac(f["xyz"][sel], f["uv"][sel], K)
+    return (R, t) if n >= 4 else None
 
 
 def estimate(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
              bbox_xywh: np.ndarray, solver: str = "patch-pnp") -> dict:
-    """Pose of one instance: {R, t (mm), score, time_s}; img (H,W,3) RGB, uint8 or float32
-    in [0, 1] (convert once per image when it has several instances)."""
+    """Pose of one instance: {R, t (mm), score, time_s, and the network's reading `roi`};
+    img (H,W,3) RGB, uint8 or float32 in [0, 1] (convert once per image when it has several
+    instances)."""
     t0 = time.perf_counter()
     if img.dtype == np.uint8:
         img = img.astype(np.float32) / 255.0
@@ -101,10 +126,6 @@ def estimate(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
     vis, R, t = f["vis"], f["R"], f["t"]
     score = float(vis[vis > 0.5].mean()) if (vis > 0.5).any() else float(vis.max())
     if solver == "ransac":
-        sel = vis > 0.5
-        if sel.sum() >= 6:
-            Rr, tr, n = pg.pnp_ransac(f["xyz"][sel], f["uv"][sel], K)
-            if n >= 4:
-                R, t = Rr, tr
+        R, t = ransac_pose(f, K) or (R, t)
     return {"R": R, "t": np.asarray(t, float) * 1000.0, "score": score,
-            "time_s": time.perf_counter() - t0}
+            "time_s": time.perf_counter() - t0, "roi": f}

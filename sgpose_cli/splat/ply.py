@@ -56,10 +56,15 @@ class SplatModel:
         return int(round(math.sqrt(self.sh.shape[1]))) - 1
 
     def normals(self) -> np.ndarray:
-        """Surfel normals: the third column of R(q)."""
-        q = self.quats / np.linalg.norm(self.quats, axis=1, keepdims=True)
-        w, x, y, z = q.T
-        return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
+        """Surfel normals (N,3)."""
+        return quat_normals(self.quats)
+
+
+def quat_normals(quats: np.ndarray) -> np.ndarray:
+    """(N,3) unit normals of surfels with quaternions (N,4) wxyz: the third column of R(q)."""
+    q = quats / np.linalg.norm(quats, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
 
 
 def _logit(p: np.ndarray) -> np.ndarray:

@@ -1,0 +1,224 @@
+"""The basin of `sgpose refine` on real LM-O: success rate against the initial error.
+
+From the GT poses of real LM-O test instances (none of the reconstruction views), perturbed by
+a rotation of D degrees about a random axis and a translation of T mm in a random direction
+(depth and lateral alike), each instance is refined against its real image with the object
+Gaussian of an LM-O workspace (e.g. bench_pose.py's: `select-views` + `reconstruct --preset
+cpu`), with GT masks (the oracle row) and without masks. The baseline in the same run is the
+perturbed pose itself (no refinement); the CAD upper bound refines with surfels sampled on the
+GT meshes (`metrics/cad_surfels.py`) from the same starts. Success: ADD(S) < 0.1 d against the
+GT mesh (scoring only). Prints success before / after, the median rotation and translation
+errors after, and the milliseconds per instance.
+With `--megapose CSV` (MegaPose's public LM-O estimates, bop_toolkit
+`bop_toolkit_lib/tests/data/results_sub/cnos-fastsammegapose_lmo-test_*.csv`), its top estimate
+per target of the chosen objects on every `--image-step`-th image is refined by `sgpose refine`
+(GT masks, and no masks) and both are scored by `sgpose eval` on the same targets: does our
+Gaussian improve another method's poses?
+Run: .venv/bin/python benchmarks/bench_refine.py --workspace WS [--objects ape,cat,driller]
+     [--per-object 20] [--starts 0/0,10/30,20/60] [--masks oracle,none] [--cad]
+     [--megapose CSV --image-step 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from _common import LMO
+
+from sgpose_cli.bop import io
+from sgpose_cli.bop.dataset import load_scene
+from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
+from sgpose_cli.metrics.pose_error import add, adi
+from sgpose_cli.refine.calibrate import object_surfels
+from sgpose_cli.refine.config import RefineConfig
+from sgpose_cli.refine.pose import refine_pose
+from sgpose_cli.refine.rgb import Observation
+from sgpose_cli.views.views_file import load_views, views_path
+
+OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
+SYMMETRIC = {10}
+
+
+def instances(ws: Path, ds: io.BopDataset, obj: int, n: int, min_visib: float = 0.3) -> list:
+    """Up to n real test instances of obj (visib_fract >= min_visib), none of its views."""
+    used = {r["im_id"] for r in load_views(views_path(ws, obj))["selected"]}
+    out = []
+    for sc in ds.scene_ids("test"):
+        scene = load_scene(ds, "test", sc, need_info=True)
+        for im in sorted(scene.gt):
+            for k, g in enumerate(scene.gt[im]):
+                if g["obj_id"] == obj and im not in used and \
+                        scene.gt_info[im][k]["visib_fract"] >= min_visib:
+                    out.append((scene, im, k))
+    step = max(1, len(out) // n)
+    return out[::step][:n]
+
+
+def perturb(R, t, deg: float, mm: float, rng: np.random.Generator):
+    ax, d = rng.normal(size=3), rng.normal(size=3)
+    return (axis_angle_matrix(np.radians(deg), ax / np.linalg.norm(ax)) @ R,
+            t + mm / 1000.0 * d / np.linalg.norm(d))
+
+
+def success(R, t, R_g, t_g, pts_mm: np.ndarray, diameter: float, sym: bool) -> bool:
+    fn = adi if sym else add
+    return fn(R, t.reshape(3, 1) * 1000, R_g, t_g.reshape(3, 1) * 1000, pts_mm) < 0.1 * diameter
+
+
+def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> list[dict]:
+    """Every (source, masks, start) cell over every instance."""
+    models = {o: io.load_ply(ds.model_path(o, eval_models=True)) for o in objs}
+    info = io.load_models_info(ds.models_dir(True) / "models_info.json")
+    cfg = RefineConfig()
+    torch.set_num_threads(cfg.threads)
+    starts = [tuple(float(x) for x in s.split("/")) for s in a.starts.split(",")]
+    rows = []
+    for o in objs:
+        pts = models[o].pts[::max(1, len(models[o].pts) // 1000)]
+        items = instances(ws, ds, o, a.per_object)
+        for scene, im, k in items:
+            g = scene.gt[im][k]
+            R_g, t_g = g["cam_R_m2c"], g["cam_t_m2c"].ravel() / 1000.0
+            img = io.read_image(ds.rgb_path("test", scene.scene_id, im)).astype(np.float32) / 255
+            vis = io.read_mask(ds.mask_path("test", scene.scene_id, im, k, visib=True))
+            full = io.read_mask(ds.mask_path("test", scene.scene_id, im, k))
+            K = scene.camera[im]["cam_K"]
+            for si, (deg, mm) in enumerate(starts):
+                rng = np.random.default_rng([o, im, k, si])
+                R0, t0 = perturb(R_g, t_g, deg, mm, rng)
+                ok0 = success(R0, t0, R_g, t_g, pts, info[o]["diameter"], o in SYMMETRIC)
+                for src, s in surfels.items():
+                    for mk in a.masks.split(","):
+                        obs = Observation(img, K, *((vis.astype(np.float32),
+                                                     full.astype(np.float32))
+                                                    if mk == "oracle" else (None, None)))
+                        r = refine_pose(s[o], obs, [(R0, t0)], cfg)
+                        rows.append({"obj": o, "im": im, "src": src, "masks": mk,
+                                     "start": f"{deg:g} deg / {mm:g} mm", "before": ok0,
+                                     "after": success(r.R, r.t, R_g, t_g, pts,
+                                                      info[o]["diameter"], o in SYMMETRIC),
+                                     "rot": float(geodesic_deg(r.R, R_g)),
+                                     "mm": float(np.linalg.norm(r.t - t_g) * 1000),
+                                     "ms": r.seconds * 1000, "visib": scene.gt_info[im][k]
+                                     ["visib_fract"]})
+        print(f"  obj {o}: {len(items)} instances done", flush=True)
+    return rows
+
+
+def cell(rs: list[dict]) -> str:
+    """Success rate before > after refinement."""
+    return f"{np.mean([r['before'] for r in rs]):.2f}>{np.mean([r['after'] for r in rs]):.2f}"
+
+
+def table(rows: list[dict], names: dict[int, str]) -> None:
+    keys = sorted({(r["src"], r["masks"], r["start"]) for r in rows},
+                  key=lambda k: (k[0], k[1], float(k[2].split()[0])))
+    objs = sorted({r["obj"] for r in rows})
+    print(f"\n{'source':<9}{'masks':<8}{'start':<16}" + "".join(f"{names[o]:>14}" for o in objs)
+          + f"{'mean':>14}{'rot med':>9}{'mm med':>8}{'ms':>7}")
+    for src, mk, st in keys:
+        sel = [r for r in rows if (r["src"], r["masks"], r["start"]) == (src, mk, st)]
+        per = [[r for r in sel if r["obj"] == o] for o in objs]
+        mean_b = np.mean([np.mean([r["before"] for r in rs]) for rs in per])
+        mean_a = np.mean([np.mean([r["after"] for r in rs]) for rs in per])
+        print(f"{src:<9}{mk:<8}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
+              f"{mean_b:>8.2f}>{mean_a:.2f}{np.median([r['rot'] for r in sel]):>9.1f}"
+              f"{np.median([r['mm'] for r in sel]):>8.1f}{np.median([r['ms'] for r in sel]):>7.0f}")
+
+
+def sg(ws: Path, *args: str) -> dict:
+    """One sgpose command with --json; its document."""
+    import json
+    import subprocess
+    import sys
+
+    from _common import REPO
+    p = subprocess.run([sys.executable, "-m", "sgpose_cli.cli.main", "-q", "-w", str(ws), *args,
+                        "--json"], capture_output=True, text=True, cwd=REPO)
+    if p.returncode != 0:
+        raise SystemExit(f"sgpose {' '.join(args)} failed:\n{p.stderr}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def megapose(ws: Path, ds: io.BopDataset, objs: list[int], csv: Path, step: int) -> None:
+    """MegaPose's top estimate per target (every step-th image) before and after refine."""
+    import json
+
+    from sgpose_cli.bop.results import format_results, load_results
+    targets = [t for t in io.load_targets(ds.targets_path()) if t["obj_id"] in objs]
+    ims = sorted({(t["scene_id"], t["im_id"]) for t in targets})[::step]
+    keep = set(ims)
+    targets = [t for t in targets if (t["scene_id"], t["im_id"]) in keep]
+    best: dict = {}
+    for e in load_results(csv):
+        key = (e["scene_id"], e["im_id"], e["obj_id"])
+        if key[:2] in keep and e["obj_id"] in objs and \
+                (key not in best or e["score"] > best[key]["score"]):
+            best[key] = e
+    tfile = ws / "results" / "megapose_targets.json"
+    tfile.parent.mkdir(parents=True, exist_ok=True)
+    tfile.write_text(json.dumps(targets))
+    keys = ["add_s_0.1d", "proj_5px", "mssd", "mspd"]
+    print(f"\nMegaPose (CNOS detections), {len(best)} estimates on {len(ims)} images, "
+          f"{len(targets)} targets; mean over objects")
+    print(f"{'':<24}" + "".join(f"{k:>12}" for k in keys) + f"{'ms':>8}")
+    for label in ("oracle", "nomask"):
+        src = ws / "results" / f"megapose-{label}_lmo-test.csv"
+        src.write_text(format_results(best.values()))
+        r = sg(ws, "refine", "--dataset", str(ds.root), "--results", str(src), *(
+            ["--masks", "oracle"] if label == "oracle" else []), "--depth", "off")
+        out = Path(r["outputs"]["results"])
+        for name, f in ((f"before ({label} run)", src), (f"refined, {label}", out)):
+            if name.startswith("before") and label != "oracle":
+                continue
+            doc = sg(ws, "eval", "--dataset", str(ds.root), "--results", str(f), "--targets",
+                     str(tfile), "--out", str(ws / "eval" / f.stem))
+            m = doc["summary"]["mean_over_objects"]
+            t_img = {(e["scene_id"], e["im_id"]): e["time"] for e in load_results(f)}
+            t_src = {(e["scene_id"], e["im_id"]): e["time"] for e in best.values()}
+            ms = sum(t_img[k] - t_src[k] for k in t_img) / max(1, len(best)) * 1000
+            print(f"{name:<24}" + "".join(f"{m[k]:>12.3f}" for k in keys) +
+                  (f"{ms:>8.0f}" if f == out else ""))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workspace", type=Path, required=True)
+    ap.add_argument("--dataset", type=Path, default=None, help="[WS/lmo, masks included]")
+    ap.add_argument("--objects", default="ape,cat,driller")
+    ap.add_argument("--per-object", type=int, default=20)
+    ap.add_argument("--starts", default="0/0,10/30,20/60", help="deg/mm,...")
+    ap.add_argument("--masks", default="oracle,none")
+    ap.add_argument("--cad", action="store_true", help="also the CAD-surfel upper bound")
+    ap.add_argument("--megapose", type=Path, default=None, help="MegaPose's LM-O results CSV")
+    ap.add_argument("--image-step", type=int, default=4)
+    a = ap.parse_args()
+    if not LMO.is_dir():
+        print("skipped: ../shared/data/lmo is absent")
+        return
+    ws = a.workspace
+    ds = io.BopDataset(a.dataset or ws / "lmo")
+    objs = [OBJS[n] for n in a.objects.split(",")]
+    surfels = {"gaussian": {o: object_surfels(ws, o) for o in objs}}
+    if a.cad:
+        from sgpose_cli.metrics.cad_surfels import write_cad_splats
+        for o in objs:
+            ply = ws / "cad" / "splats" / f"obj_{o:06d}" / "point_cloud.ply"
+            if not ply.is_file():
+                write_cad_splats(ds.model_path(o), ply.parent)
+        surfels["cad"] = {o: object_surfels(ws / "cad", o) for o in objs}
+    t0 = time.time()
+    if a.per_object > 0:
+        rows = run_rows(ws, ds, objs, a, surfels)
+        table(rows, {v: k for k, v in OBJS.items()})
+        print(f"\n{len(rows)} refinements in {(time.time() - t0) / 60:.1f} min")
+    if a.megapose is not None:
+        megapose(ws, ds, objs, a.megapose, a.image_step)
+
+
+if __name__ == "__main__":
+    main()

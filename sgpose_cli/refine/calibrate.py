@@ -1,0 +1,62 @@
+"""The silhouette threshold of an object Gaussian, calibrated on its own reconstruction views:
+the alpha level whose region has the area of the views' masks (median over the views). The
+reconstruction's soft edges need not cross its masks at alpha 0.5; comparing renders with masks
+at the calibrated level removes that bias from the silhouette term's depth. CAD-free: the views
+file's poses and masks are the annotations the reconstruction itself used."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sgpose_cli.bop import io
+from sgpose_cli.geometry import roi as groi
+from sgpose_cli.geometry.camera import bbox_from_mask
+from sgpose_cli.pose.geometry import roi_box
+from sgpose_cli.refine.render import SurfelTensors, render_roi
+
+
+def area_threshold(alpha: np.ndarray, area: float) -> float:
+    """The alpha level whose superlevel set has `area` pixels."""
+    a = np.sort(alpha.ravel())[::-1]
+    k = int(np.clip(round(area), 1, len(a) - 1))
+    return float(a[k])
+
+
+def calibrate_threshold(s: SurfelTensors, views_doc: dict, max_side: int = 256,
+                        max_views: int = 10) -> float:
+    """Median over the views (each rendered at its image's own resolution around its mask,
+    up to max_side px) of the alpha level whose area is the mask's; 0.5 without usable views."""
+    root = Path(views_doc["dataset"])
+    levels = []
+    for rec in views_doc["selected"][:max_views]:
+        mp = root / rec["mask"] if (root / rec["mask"]).is_file() else root / rec["mask_visib"]
+        if not mp.is_file():
+            continue
+        m = io.read_mask(mp)
+        if not m.any():
+            continue
+        K = np.asarray(rec["cam_K"], float).reshape(3, 3)
+        R = np.asarray(rec["cam_R_m2c"], float).reshape(3, 3)
+        t = np.asarray(rec["cam_t_m2c"], float).reshape(3) / 1000.0
+        c, scale = roi_box(np.asarray(bbox_from_mask(m), float), m.shape[::-1], None)
+        side = int(min(max_side, max(16, round(scale))))
+        a = render_roi(s, R, t, groi.roi_K(K, c, scale, side), side)["alpha"]
+        mc = groi.crop(m.astype(np.float32), c, scale, side)
+        levels.append(area_threshold(a, mc.sum()))
+    return float(np.clip(np.median(levels), 0.05, 0.95)) if levels else 0.5
+
+
+def object_surfels(workspace: Path, obj_id: int) -> SurfelTensors:
+    """The refiner's view of a reconstruction: WORKSPACE/splats/obj_XXXXXX/point_cloud.ply as
+    tensors, its silhouette threshold calibrated on WORKSPACE/views/obj_XXXXXX/views.json when
+    that file exists (exit 3 naming the splat file when the object is not reconstructed)."""
+    from sgpose_cli.splat.object_gaussian import load_object
+    from sgpose_cli.views.views_file import load_views, views_path
+
+    s = SurfelTensors.of(load_object(workspace, obj_id))
+    vf = views_path(workspace, obj_id)
+    if vf.is_file():
+        s.threshold = calibrate_threshold(s, load_views(vf))
+    return s

@@ -1,0 +1,83 @@
+"""Parameters of `sgpose refine` (and `eval --model --refine`): the coarse-to-fine RGB
+render-and-compare and the RGB-D ICP."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sgpose_cli.steps.config import rule_problems
+
+
+@dataclass
+class RefineConfig:
+    """Defaults of `sgpose refine`."""
+
+    levels: tuple = (0.25, 0.5, 1.0)
+    """ROI resolutions of the coarse-to-fine render-and-compare, ROI px per image px (1: the
+    image's own, where the reconstruction's renders match its masks: coarser renders dilate
+    the silhouette by the rasterizer's sub-pixel low-pass), one Levenberg-Marquardt run each."""
+    iterations: tuple = (8, 6, 8)
+    """Levenberg-Marquardt trials per level (one render each, and 6 for each Jacobian)."""
+    blur: tuple = (2.0, 1.0, 0.0)
+    """Gaussian blur (ROI px) of render and observation per level: a silhouette misaligned by
+    more than its edge's width is linear only once blurred, so the coarse levels take steps of
+    several pixels."""
+    min_side: int = 32
+    """Smallest ROI side (px)."""
+    max_side: int = 192
+    """Largest ROI side (px): a large object is refined below its own resolution."""
+    pad: float = 1.5
+    """ROI side = pad x the larger side of the box around the pose's projection and the mask."""
+    step_px: float = 0.5
+    """Finite-difference step of the pose Jacobian, in ROI pixels of silhouette motion."""
+    silhouette_weight: float = 1.0
+    """Weight of the rendered alpha against the full (amodal) mask."""
+    photometric_weight: float = 1.0
+    """Weight of the premultiplied render against the image inside the visible mask (RGB in
+    [0, 1]), or, without masks, of the render composited over the image."""
+    occluded_weight: float = 0.3
+    """Silhouette weight outside a visible-only mask, where the object may be hidden."""
+    robust_px: float = 0.15
+    """Scale of the Cauchy weights of the photometric residuals (RGB units)."""
+    prior_px: float = 8.0
+    """Width of the prior toward the initial pose, per parameter, in ROI px at resolution 1
+    (scaled with each level's)."""
+    nomask_prior_px: float = 2.0
+    """The prior's width without any mask, where depth is also held: the photometric term
+    alone pulls real images' poses away (the render's colours are not the image's)."""
+    damping: float = 1e-3
+    """Initial Levenberg-Marquardt damping (times the diagonal of J^T J)."""
+    min_step_px: float = 0.05
+    """A level stops when the accepted step moves less than this (ROI px)."""
+    icp_iterations: int = 20
+    """Point-to-plane ICP iterations on the depth (RGB-D)."""
+    icp_trim: float = 0.8
+    """Share of the closest correspondences ICP keeps."""
+    icp_max_dist_mm: float = 20.0
+    """Correspondences farther than this are dropped (mm)."""
+    threads: int = 2
+    """torch threads."""
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, message) for values the refiner cannot use."""
+        rules = [("levels", len(self.levels) >= 1 and all(0 < float(s) <= 4 for s in self.levels),
+                  "one or more ROI resolutions in (0, 4]"),
+                 ("min_side", self.min_side >= 8, "at least 8 px"),
+                 ("max_side", self.max_side >= self.min_side, ">= min_side"),
+                 ("iterations", len(self.iterations) == len(self.levels)
+                  and all(int(n) >= 0 for n in self.iterations), "one count >= 0 per level"),
+                 ("blur", len(self.blur) == len(self.levels)
+                  and all(float(b) >= 0 for b in self.blur), "one sigma >= 0 per level"),
+                 ("pad", self.pad >= 1.0, ">= 1"), ("step_px", self.step_px > 0, "> 0"),
+                 ("silhouette_weight", self.silhouette_weight >= 0, ">= 0"),
+                 ("photometric_weight", self.photometric_weight >= 0, ">= 0"),
+                 ("occluded_weight", self.occluded_weight >= 0, ">= 0"),
+                 ("robust_px", self.robust_px > 0, "> 0"), ("prior_px", self.prior_px > 0, "> 0"),
+                 ("nomask_prior_px", self.nomask_prior_px > 0, "> 0"),
+                 ("damping", self.damping > 0, "> 0"), ("min_step_px", self.min_step_px >= 0,
+                                                          ">= 0"),
+                 ("icp_iterations", self.icp_iterations >= 0, ">= 0"),
+                 ("icp_trim", 0 < self.icp_trim <= 1, "in (0, 1]"),
+                 ("icp_max_dist_mm", self.icp_max_dist_mm > 0, "> 0"),
+                 ("threads", self.threads >= 1, "at least 1")]
+        return rule_problems(self, rules)

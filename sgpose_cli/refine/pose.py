@@ -1,0 +1,35 @@
+"""`refine_pose`: one instance's refinement, RGB-D where the observation has depth (ICP on each
+hypothesis first), then the RGB render-and-compare (`rgb.refine_rgb`) from the hypotheses."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from sgpose_cli.refine.config import RefineConfig
+from sgpose_cli.refine.icp import refine_icp
+from sgpose_cli.refine.render import SurfelTensors
+from sgpose_cli.refine.rgb import Observation, Refined, refine_rgb
+
+
+def refine_pose(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.ndarray,
+                np.ndarray]], cfg: RefineConfig, use_depth: bool = False) -> Refined:
+    """The refined pose (R, t m) of an instance from its hypotheses (R, t m), with the time
+    of every stage in `seconds`."""
+    t0 = time.perf_counter()
+    if use_depth and obs.depth is not None:
+        hypotheses = [(r.R, r.t) for r in (refine_icp(s, obs, R, t, cfg) for R, t in hypotheses)
+                      if np.isfinite(r.cost)] or hypotheses
+    out = refine_rgb(s, obs, hypotheses, cfg)
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
+@dataclass
+class Refiner:
+    """What refining a network's estimates needs: the object Gaussians and the config."""
+
+    objects: dict[int, SurfelTensors]
+    cfg: RefineConfig

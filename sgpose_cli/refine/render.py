@@ -1,0 +1,63 @@
+"""The object Gaussian rendered into a refinement ROI: surfels as tensors once per object, then
+`rasterize_surfels` forward only (the numba path) at a pose and ROI camera."""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from sgpose_cli.splat.object_gaussian import ObjectGaussian
+from sgpose_cli.splat.ply import quat_normals
+from sgpose_cli.splat.rasterize import rasterize_surfels
+
+
+@dataclass
+class SurfelTensors:
+    """An object Gaussian as float32 tensors (model frame, metres) and what the refiner needs
+    of its shape."""
+
+    means: torch.Tensor      # (N,3) m
+    quats: torch.Tensor      # (N,4) wxyz
+    scales: torch.Tensor     # (N,2) m
+    opacities: torch.Tensor  # (N,)
+    sh: torch.Tensor         # (N,(d+1)^2,3)
+    degree: int
+    radius: float            # m, half the opaque centres' bounding-box diagonal
+    points: np.ndarray       # (P,3) m, a sample of the opaque centres (ROI boxes)
+    normals: np.ndarray      # (M,3) unit normals of the opaque centres (ICP)
+    opaque: np.ndarray       # (M,3) m, the opaque centres (ICP)
+    threshold: float = 0.5   # the alpha level that matches the masks (`calibrate`)
+
+    @functools.cached_property
+    def tree(self) -> cKDTree:
+        """Nearest-neighbour tree of the opaque centres (model frame, m)."""
+        return cKDTree(self.opaque)
+
+    @staticmethod
+    def of(obj: ObjectGaussian, n_points: int = 400) -> SurfelTensors:
+        """The tensors of an object (a fixed, evenly strided sample for its box)."""
+        f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+        deg = int(round(np.sqrt(obj.sh.shape[1]))) - 1
+        keep = obj.opacities >= 0.5 if (obj.opacities >= 0.5).sum() >= 16 else \
+            np.ones(len(obj.means), bool)
+        step = max(1, len(obj.opaque) // n_points)
+        return SurfelTensors(f(obj.means), f(obj.quats), f(obj.scales), f(obj.opacities),
+                             f(obj.sh), deg, 0.5 * obj.diameter, obj.opaque[::step],
+                             quat_normals(obj.quats[keep]), obj.means[keep])
+
+
+@torch.no_grad()
+def render_roi(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarray, size: int
+               ) -> dict[str, np.ndarray]:
+    """rgb (S,S,3) premultiplied over black, alpha (S,S) and depth (S,S, the median depth in
+    m, 0 where none) of the object at pose (R, t m) seen by the size x size camera K."""
+    f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+    out = rasterize_surfels(s.means, s.quats, s.scales, s.opacities, s.sh, f(K), f(R), f(t),
+                            size, size, sh_degree=s.degree)
+    return {"rgb": out["rgb"].numpy().astype(np.float64),
+            "alpha": out["alpha"].numpy().astype(np.float64),
+            "depth": out["depth_median"].numpy().astype(np.float64)}

@@ -1,0 +1,292 @@
+"""RGB render-and-compare pose refinement on the object Gaussian.
+
+Each level of a coarse-to-fine schedule (`levels`: ROI resolutions, e.g. a quarter of the
+image's, a half, then the image's own) cuts a square ROI around the pose's projection and the
+mask (`geometry.roi`: the render's camera is `roi_K`, so render and crop align to the pixel) and runs Levenberg-Marquardt on six pose
+parameters, all in ROI pixels of image motion so that one damping and one prior suit them all:
+
+- p[0:3] rotation about the camera axes through the model origin, the angle times the object's
+  projected radius r (px): a turn that moves the silhouette's rim by p px;
+- p[3:5] the projected model origin shifted by p px;
+- p[5] the depth scaled by exp(-p / r): the silhouette grows by p px at its rim.
+
+The residuals per ROI pixel (RGB in [0, 1]; the pose-free SITE-like scaling keeps depth as well
+conditioned as the in-plane terms):
+
+- silhouette: rendered alpha - the full-mask probability (GS-Pose's silhouette term: what fixes
+  depth); with a visible mask only, alpha - visible, down-weighted where the render may be
+  hidden (`occluded_weight`);
+- photometric: the premultiplied render - the image inside the visible mask; without any mask,
+  the render composited over the image - the image, so the background cancels;
+- Cauchy weights on the photometric residuals (IRLS), and a prior toward the initial pose
+  (`prior_px` wide, growing with the ROI side).
+
+The Jacobian is by forward differences (6 renders of `render.render_roi`, `step_px` apart),
+then kept up to date by Broyden's rank-one rule from each trial step (one render); a step is
+accepted only when it lowers the cost, so the refinement never moves a pose that no step
+improves. Several hypotheses run the first level each; the lowest cost goes on.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from sgpose_cli.geometry import roi as groi
+from sgpose_cli.geometry.camera import project_centre, project_pts
+from sgpose_cli.pose.geometry import roi_box
+from sgpose_cli.refine.config import RefineConfig
+from sgpose_cli.refine.render import SurfelTensors, render_roi
+from sgpose_cli.splat.constants import FILTER_SIZE
+
+
+@dataclass
+class Observation:
+    """What renders are compared with, in the full image."""
+
+    image: np.ndarray                 # (H,W,3) float32 RGB in [0, 1]
+    K: np.ndarray                     # (3,3) px
+    visib: np.ndarray | None = None   # (H,W) float32 visible-mask probability
+    full: np.ndarray | None = None    # (H,W) float32 full (amodal) mask probability
+    depth: np.ndarray | None = None   # (H,W) float32 z-depth (m), 0 where none
+
+
+@dataclass
+class RoiFrame:
+    """One level's ROI: centre (2,) and side `scale` (px) in the image, `size` px rendered,
+    its camera K, ROI px per image px, and the object's projected radius r (ROI px)."""
+
+    center: np.ndarray
+    scale: float
+    size: int
+    K: np.ndarray
+    ratio: float
+    radius: float
+
+
+@dataclass
+class Refined:
+    """A refined pose (R, t in m), its final data cost, and what it took."""
+
+    R: np.ndarray
+    t: np.ndarray
+    cost: float
+    renders: int = 0
+    seconds: float = 0.0
+    history: list[float] = field(default_factory=list)
+
+
+def roi_frame(s: SurfelTensors, obs: Observation, R: np.ndarray, t: np.ndarray, level: float,
+              cfg: RefineConfig) -> RoiFrame:
+    """The ROI of a pose at resolution `level` (ROI px per image px, the side kept within
+    [min_side, max_side]): the box of the projected model points and of the mask, padded."""
+    h, w = obs.image.shape[:2]
+    uv = project_pts(s.points, obs.K, R, t)
+    x0, y0 = uv.min(0)
+    x1, y1 = uv.max(0)
+    for m in (obs.full, obs.visib):
+        if m is not None and (m > 0.5).any():
+            ys, xs = np.nonzero(m > 0.5)
+            x0, y0, x1, y1 = min(x0, xs.min()), min(y0, ys.min()), max(x1, xs.max()), \
+                max(y1, ys.max())
+            break
+    c, scale = roi_box(np.array([x0, y0, x1 - x0, y1 - y0]), (w, h), None, pad=cfg.pad)
+    scale = max(scale, 8.0)
+    size = int(np.clip(round(scale * level / 8) * 8, cfg.min_side, cfg.max_side))
+    ratio = size / scale
+    radius = obs.K[0, 0] * s.radius / t[2] * ratio
+    return RoiFrame(c, scale, size, groi.roi_K(obs.K, c, scale, size), ratio, max(radius, 1.0))
+
+
+def apply(R: np.ndarray, t: np.ndarray, p: np.ndarray, K: np.ndarray, fr: RoiFrame
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """The pose moved by parameters p (6,) in the frame's units (module docstring)."""
+    dR, _ = cv2.Rodrigues(np.asarray(p[:3], np.float64) / fr.radius)
+    uv = project_centre(K, t) + np.asarray(p[3:5]) / fr.ratio
+    z = t[2] * np.exp(-p[5] / fr.radius)
+    return dR @ R, z * np.linalg.solve(K, np.array([uv[0], uv[1], 1.0]))
+
+
+def params_of(R: np.ndarray, t: np.ndarray, R0: np.ndarray, t0: np.ndarray, K: np.ndarray,
+              fr: RoiFrame) -> np.ndarray:
+    """The parameters p with apply(R0, t0, p) = (R, t) (the inverse of `apply`)."""
+    w, _ = cv2.Rodrigues(R @ R0.T)
+    duv = (project_centre(K, t) - project_centre(K, t0)) * fr.ratio
+    return np.concatenate([w.ravel() * fr.radius, duv, [-np.log(t[2] / t0[2]) * fr.radius]])
+
+
+def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
+    return cv2.GaussianBlur(a, (0, 0), sigma) if sigma > 0 else a
+
+
+def crops(obs: Observation, fr: RoiFrame, blur: float = 0.0) -> dict[str, np.ndarray | None]:
+    """The image and masks cut to the frame, low-passed first as the rasterizer low-passes
+    its surfels (a Gaussian of sqrt(2)/2 ROI px, 2DGS's filter), so that a zoomed-out ROI
+    neither aliases the texture nor sharpens the mask against the render; then blurred by
+    `blur` ROI px as the level's renders are."""
+    # the extra blur from the image's resolution to the ROI's (image px)
+    sigma = FILTER_SIZE * np.sqrt(max(0.0, 1.0 / fr.ratio ** 2 - 1.0))
+    x0, y0 = (np.floor(fr.center - fr.scale / 2 - 4 * sigma - 2)).astype(int)
+    x1, y1 = (np.ceil(fr.center + fr.scale / 2 + 4 * sigma + 2)).astype(int)
+
+    def cut(a):
+        if a is None:
+            return None
+        h, w = a.shape[:2]
+        win = (slice(max(y0, 0), min(y1, h)), slice(max(x0, 0), min(x1, w)))
+        b = np.ascontiguousarray(a, np.float32).copy()
+        if b[win].size and sigma > 0.3:
+            b[win] = cv2.GaussianBlur(b[win], (0, 0), sigma)
+        return _blur(groi.crop(b, fr.center, fr.scale, fr.size), blur)
+    return {"image": cut(obs.image), "visib": cut(obs.visib), "full": cut(obs.full)}
+
+
+def residuals(ren: dict, cr: dict, cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(silhouette, photometric) residuals of a render against the crops, unweighted but for
+    the silhouette's occlusion weights (module docstring)."""
+    a, img = ren["alpha"], cr["image"]
+    if cr["full"] is not None:
+        sil = a - cr["full"]
+    elif cr["visib"] is not None:
+        sil = a - cr["visib"]
+        sil = np.where(sil > 0, cfg.occluded_weight * sil, sil)
+    else:
+        sil = np.zeros(0)
+    if cr["visib"] is not None:
+        pho = cr["visib"][..., None] * (ren["rgb"] - img)
+    elif cr["full"] is not None:
+        pho = cr["full"][..., None] * (ren["rgb"] - img)
+    else:
+        pho = ren["rgb"] - a[..., None] * img        # composited over the image, minus it
+    return cfg.silhouette_weight * sil.ravel(), cfg.photometric_weight * pho.ravel()
+
+
+class _Level:
+    """The cost of one level as a function of p (renders counted)."""
+
+    def __init__(self, s: SurfelTensors, obs: Observation, R: np.ndarray, t: np.ndarray,
+                 R0: np.ndarray, t0: np.ndarray, level: int, cfg: RefineConfig):
+        self.s, self.obs, self.R, self.t, self.cfg = s, obs, R, t, cfg
+        self.fr = roi_frame(s, obs, R, t, cfg.levels[level], cfg)
+        self.blur = float(cfg.blur[level])
+        self.cr = crops(obs, self.fr, self.blur)
+        self.p0 = params_of(R, t, R0, t0, obs.K, self.fr)    # this level's start from the init
+        self.masked = obs.visib is not None or obs.full is not None
+        self.sigma = (cfg.prior_px if self.masked else cfg.nomask_prior_px) * self.fr.ratio
+        self.n = float(self.fr.size ** 2)
+        self.renders = 0
+        self.w_pho = None
+        self.bias = self._bias()
+
+    def _bias(self) -> dict[str, np.ndarray]:
+        """What a render at this level's resolution shows beyond what the image would show of
+        the same object (sub-pixel low-pass dilation, soft alpha against a binary mask), at the
+        level's start pose: its render minus the mask and image a native-resolution render
+        gives after the observation's own resampling. Subtracted from every render of the
+        level, so the residuals compare like with like."""
+        fr, s = self.fr, self.s
+        side = int(np.clip(round(fr.scale), fr.size, max(fr.size, 192)))
+        K_hi = groi.roi_K(self.obs.K, fr.center, fr.scale, side)
+        hi = render_roi(s, self.R, self.t, K_hi, side)
+        lo = render_roi(s, self.R, self.t, fr.K, fr.size)
+        self.renders += 2
+        sigma = FILTER_SIZE * np.sqrt(max(0.0, side ** 2 / fr.size ** 2 - 1.0))
+        down = lambda a: cv2.resize(_blur(a.astype(np.float32), sigma), (fr.size, fr.size),  # noqa
+                                    interpolation=cv2.INTER_LINEAR).astype(np.float64)
+        return {"alpha": lo["alpha"] - down((hi["alpha"] > s.threshold).astype(np.float32)),
+                "rgb": lo["rgb"] - down(hi["rgb"]), "depth": 0.0}
+
+    def pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return apply(self.R, self.t, p, self.obs.K, self.fr)
+
+    def raw(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        R, t = self.pose(p)
+        self.renders += 1
+        ren = render_roi(self.s, R, t, self.fr.K, self.fr.size)
+        ren = {k: v - self.bias[k] for k, v in ren.items()}
+        if self.blur > 0:
+            ren = {k: _blur(v, self.blur) for k, v in ren.items()}
+        return residuals(ren, self.cr, self.cfg)
+
+    def reweight(self, pho: np.ndarray) -> None:
+        """Cauchy IRLS weights (square roots) of the photometric residuals at this pose."""
+        self.w_pho = 1.0 / np.sqrt(1.0 + (pho / self.cfg.robust_px) ** 2)
+
+    def vector(self, sil: np.ndarray, pho: np.ndarray) -> np.ndarray:
+        return np.concatenate([sil, pho * self.w_pho]) / np.sqrt(self.n)
+
+    def prior(self, p: np.ndarray) -> np.ndarray:
+        return (self.p0 + p) / self.sigma / np.sqrt(self.n)
+
+    def cost(self, r: np.ndarray, p: np.ndarray) -> float:
+        return float(r @ r + self.prior(p) @ self.prior(p))
+
+
+def _jacobian(lv: _Level, p: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(N,6) forward differences of the weighted residuals at p (6 renders)."""
+    h = lv.cfg.step_px
+    cols = [(lv.vector(*lv.raw(p + h * e)) - r) / h if i < 5 or lv.masked else np.zeros_like(r)
+            for i, e in enumerate(np.eye(6))]     # without masks the depth is held
+    return np.stack(cols, 1)
+
+
+def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
+    """Levenberg-Marquardt on one level from p = 0; returns the accepted p and its cost. The
+    Jacobian is differenced once, then updated by Broyden's rank-one rule from each trial (one
+    render a trial), and differenced again after a rejected trial."""
+    cfg, p = lv.cfg, np.zeros(6)
+    sil, pho = lv.raw(p)
+    lv.reweight(pho)
+    r = lv.vector(sil, pho)
+    cost, mu = lv.cost(r, p), cfg.damping
+    J, fresh = _jacobian(lv, p, r), True
+    for _ in range(iterations):
+        A = J.T @ J + np.eye(6) / (lv.sigma ** 2 * lv.n)
+        g = J.T @ r + lv.prior(p) / (lv.sigma * np.sqrt(lv.n))
+        step = np.linalg.solve(A + mu * np.diag(np.diag(A)), -g)
+        if np.abs(step).max() < cfg.min_step_px:
+            break                                  # converged (or stalled): nothing to try
+        s2 = lv.raw(p + step)
+        r2 = lv.vector(*s2)
+        c2 = lv.cost(r2, p + step)
+        J = J + np.outer(r2 - r - J @ step, step) / (step @ step)     # Broyden
+        if not lv.masked:
+            J[:, 5] = 0.0
+        if c2 < cost:
+            p, r, cost, (sil, pho) = p + step, r2, c2, s2
+            mu, fresh = mu / 3.0, False
+        elif fresh and mu > 1e3:
+            break                                  # no descent even with a fresh Jacobian
+        else:
+            mu *= 4.0
+            if not fresh:
+                J, fresh = _jacobian(lv, p, r), True
+    return p, cost
+
+
+def refine_rgb(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.ndarray,
+               np.ndarray]], cfg: RefineConfig) -> Refined:
+    """The refined pose of the best hypothesis (R, t in m): every hypothesis runs the first
+    level, the lowest cost runs the others."""
+    t0 = time.perf_counter()
+    R0, tt0 = hypotheses[0]
+    renders, best = 0, None
+    for R, t in hypotheses:
+        lv = _Level(s, obs, R, t, R, t, 0, cfg)
+        p, cost = lm_level(lv, cfg.iterations[0])
+        renders += lv.renders
+        if best is None or cost < best[2]:
+            best = (*lv.pose(p), cost, (R, t))
+    R, t, cost, (R0, tt0) = best
+    history = [cost]
+    for level in range(1, len(cfg.levels)):
+        lv = _Level(s, obs, R, t, R0, tt0, level, cfg)
+        iters = cfg.iterations[level]
+        p, cost = lm_level(lv, iters)
+        renders += lv.renders
+        R, t = lv.pose(p)
+        history.append(cost)
+    return Refined(R, t, cost, renders, time.perf_counter() - t0, history)

@@ -1,0 +1,165 @@
+"""Render-and-compare refinement on the example's object Gaussians: known perturbations of a
+rendered scene recovered (with masks, with an occluder and its mask, without masks), an exact
+pose kept, ICP on synthetic depth, and `sgpose refine` end to end with its bad inputs."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from sgpose_cli.bop import io
+from sgpose_cli.bop.dataset import load_scene
+from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
+from sgpose_cli.refine.config import RefineConfig
+from sgpose_cli.refine.icp import refine_icp
+from sgpose_cli.refine.pose import refine_pose
+from sgpose_cli.refine.render import SurfelTensors
+from sgpose_cli.refine.rgb import Observation, apply, params_of, roi_frame
+from sgpose_cli.splat.object_gaussian import load_object
+from sgpose_cli.splat.rasterize import render_full
+
+
+def _scene(recon_ws, example_root, im: int, occlude: bool = False):
+    """(surfels, observation, GT R, t m): the object Gaussian of image im's first instance
+    rendered at its GT pose over the example image, masks from its alpha; `occlude` covers the
+    object's left half with a grey box (visible mask without it, full mask whole)."""
+    ds = io.BopDataset(example_root)
+    sc = ds.scene_ids("test")[0]
+    scene = load_scene(ds, "test", sc)
+    g = scene.gt[im][0]
+    s = SurfelTensors.of(load_object(recon_ws, g["obj_id"]))
+    R, t, K = g["cam_R_m2c"], g["cam_t_m2c"].ravel() / 1000.0, scene.camera[im]["cam_K"]
+    f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+    out = render_full(s.means, s.quats, s.scales, s.opacities, s.sh, f(K), f(R), f(t), 640, 480,
+                      sh_degree=s.degree)
+    a = out["alpha"].numpy()
+    img = out["rgb"].numpy() + (1 - a[..., None]) * io.read_image(
+        ds.rgb_path("test", sc, im)).astype(np.float32) / 255.0
+    full = (a > 0.5).astype(np.float32)
+    d = np.where(a > 0.5, out["depth_median"].numpy(), 0).astype(np.float32)
+    vis = full.copy()
+    if occlude:
+        ys, xs = np.nonzero(full)
+        x_mid = int(np.median(xs))
+        img[ys.min():ys.max() + 1, xs.min():x_mid] = 0.5
+        vis[:, :x_mid] = 0
+    return s, Observation(img.astype(np.float32), K, vis, full, d), R, t
+
+
+def _perturb(R, t, deg: float, mm: float, seed: int):
+    g = np.random.default_rng(seed)
+    ax, d = g.normal(size=3), g.normal(size=3)
+    return (axis_angle_matrix(np.radians(deg), ax / np.linalg.norm(ax)) @ R,
+            t + mm / 1000.0 * d / np.linalg.norm(d))
+
+
+def _err(R, t, R_gt, t_gt) -> tuple[float, float]:
+    return float(geodesic_deg(R, R_gt)), float(np.linalg.norm(t - t_gt) * 1000.0)
+
+
+def test_parameters_invert_and_move_the_silhouette_by_pixels(recon_ws, example_root):
+    s, obs, R, t = _scene(recon_ws, example_root, 0)
+    fr = roi_frame(s, obs, R, t, 1.0, RefineConfig())
+    p = np.array([1.5, -2.0, 0.7, 3.0, -1.0, 2.0])
+    R2, t2 = apply(R, t, p, obs.K, fr)
+    assert np.allclose(params_of(R2, t2, R, t, obs.K, fr), p, atol=1e-9)
+    # 2 px of depth parameter grows the projected radius by 2 ROI px
+    _, t3 = apply(R, t, np.array([0, 0, 0, 0, 0, 2.0]), obs.K, fr)
+    assert fr.radius * t[2] / t3[2] - fr.radius == pytest.approx(2.0, rel=0.02)
+
+
+@pytest.mark.parametrize("im", [0, 3])
+def test_a_known_perturbation_is_recovered(recon_ws, example_root, im):
+    s, obs, R, t = _scene(recon_ws, example_root, im)
+    Rp, tp = _perturb(R, t, 10.0, 20.0, im)
+    out = refine_pose(s, obs, [(Rp, tp)], RefineConfig())
+    deg, mm = _err(out.R, out.t, R, t)
+    assert deg < 1.0 and mm < 2.0, (deg, mm)
+
+
+def test_recovery_holds_with_an_occluder_and_its_mask(recon_ws, example_root):
+    s, obs, R, t = _scene(recon_ws, example_root, 1, occlude=True)
+    Rp, tp = _perturb(R, t, 10.0, 20.0, 5)
+    out = refine_pose(s, obs, [(Rp, tp)], RefineConfig())
+    deg, mm = _err(out.R, out.t, R, t)
+    assert deg < 1.0 and mm < 2.0, (deg, mm)
+
+
+def test_an_exact_pose_stays_with_and_without_masks(recon_ws, example_root):
+    """With masks it stays to 0.5 deg / 1 mm; without any, the photometric term alone leaves
+    the depth weakly held (docs/refine.md): it stays well inside ADD 0.1 d (12.6 mm here)."""
+    s, obs, R, t = _scene(recon_ws, example_root, 2)
+    out = refine_pose(s, obs, [(R, t)], RefineConfig())
+    deg, mm = _err(out.R, out.t, R, t)
+    assert deg < 0.5 and mm < 1.0, (deg, mm)
+    out = refine_pose(s, Observation(obs.image, obs.K), [(R, t)], RefineConfig())
+    deg, mm = _err(out.R, out.t, R, t)
+    assert deg < 1.0 and mm < 8.0, (deg, mm)
+
+
+def test_icp_recovers_a_perturbation_on_synthetic_depth(recon_ws, example_root):
+    s, obs, R, t = _scene(recon_ws, example_root, 4)
+    Rp, tp = _perturb(R, t, 8.0, 20.0, 2)
+    out = refine_icp(s, obs, Rp, tp, RefineConfig())
+    deg, mm = _err(out.R, out.t, R, t)
+    assert deg < 2.0 and mm < 3.0, (deg, mm)
+    assert out.cost < 0.003                               # RMS point-to-plane, m
+
+
+def _perturbed_csv(example_root, path, deg=6.0, mm=10.0, scale=1.0, n=6):
+    from sgpose_cli.bop.results import format_results
+    from sgpose_cli.metrics.evaluate import gt_as_results
+    ests = [e for e in gt_as_results(example_root, "test") if e["im_id"] < n]
+    for k, e in enumerate(ests):
+        R, t = _perturb(e["R"], e["t"].ravel() / 1000.0, deg, mm, k)
+        e["R"], e["t"], e["time"] = R, (t * 1000.0 * scale).reshape(3, 1), 0.5
+    path.write_text(format_results(ests))
+    return ests
+
+
+def test_refine_step_writes_a_csv_that_eval_scores_and_rejects_bad_input(
+        run_cli, recon_ws, example_root, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(recon_ws, ws)
+    csv = tmp_path / "pert_example-test.csv"
+    _perturbed_csv(example_root, csv)
+    r = run_cli("-q", "-w", ws, "refine", "--dataset", example_root, "--results", csv,
+                "--masks", "oracle", "--depth", "off", "--json")
+    assert r.code == 0, r.err
+    out = r.json()["outputs"]["results"]
+    assert out.endswith("pert-refined_example-test.csv")
+    before = run_cli("-q", "-w", ws, "eval", "--dataset", example_root, "--results", csv,
+                     "--json").json()["summary"]["add_s_0.1d"]
+    ev = run_cli("-q", "-w", ws, "eval", "--dataset", example_root, "--results", out, "--json")
+    assert ev.code == 0 and ev.json()["summary"]["add_s_0.1d"] > before
+    from sgpose_cli.bop.results import load_results
+    rows = load_results(out)
+    assert len(rows) == len(load_results(csv)) and all(e["time"] > 0.5 for e in rows)
+    again = run_cli("-q", "-w", ws, "refine", "--dataset", example_root, "--results", csv,
+                    "--masks", "oracle", "--depth", "off", "--json")
+    assert {u["status"] for u in again.json()["units"]} == {"skipped"}
+    # bad inputs: metres, a bad name, an object without reconstruction, --depth on without
+    # depth, a missing image
+    m = tmp_path / "m_example-test.csv"
+    _perturbed_csv(example_root, m, scale=1e-3)
+    r = run_cli("-q", "-w", ws, "refine", "--dataset", example_root, "--results", m)
+    assert r.code == 3 and "metres" in r.err and str(m) in r.err
+    bad = tmp_path / "badname.csv"
+    shutil.copy(csv, bad)
+    assert run_cli("-q", "-w", ws, "refine", "--dataset", example_root, "--results",
+                   bad).code == 3
+    shutil.rmtree(ws / "splats" / "obj_000002")
+    r = run_cli("-q", "-w", ws, "refine", "--dataset", example_root, "--results", csv)
+    assert r.code == 3 and "obj_000002" in r.err
+    ds = tmp_path / "ds"
+    shutil.copytree(example_root, ds, ignore=shutil.ignore_patterns("depth"))
+    r = run_cli("-q", "-w", ws, "refine", "--dataset", ds, "--results", csv, "--obj", "mug",
+                "--depth", "on")
+    assert r.code == 2 and "depth" in r.err
+    sc = io.BopDataset(ds).scene_ids("test")[0]
+    io.BopDataset(ds).rgb_path("test", sc, 0).unlink()
+    r = run_cli("-q", "-w", ws, "refine", "--dataset", ds, "--results", csv, "--obj", "mug")
+    assert r.code == 3 and "000000.png" in r.err
