@@ -33,7 +33,7 @@ from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
 from sgpose_cli.metrics.pose_error import add, adi
-from sgpose_cli.refine.calibrate import object_surfels
+from sgpose_cli.pipeline.refine import object_surfels
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.rgb import Observation

@@ -52,8 +52,14 @@ echo "== train-pose: the GDR-Net-style network on the export (tiny preset: a smo
 $SG train-pose --dataset "$WS/bop/example" --preset tiny
 echo "== eval --model: its poses on the real test images (oracle boxes), scored as eval --results"
 $SG eval --dataset "$DS" --model "$WS/pose/example" --oracle-boxes
-echo "== eval --model --refine: the same poses refined on the object Gaussians with the network's masks"
-$SG eval --dataset "$DS" --model "$WS/pose/example" --oracle-boxes --refine
+echo "== eval --model --refine: the poses of 4 test images refined on the object Gaussians with the network's masks"
+python - "$DS" "$WS/results/demo_targets.json" <<'PY'
+import json, sys
+from pathlib import Path
+t = json.loads((Path(sys.argv[1]) / "test_targets_bop19.json").read_text())
+Path(sys.argv[2]).write_text(json.dumps([x for x in t if x["im_id"] < 4]))
+PY
+$SG eval --dataset "$DS" --model "$WS/pose/example" --oracle-boxes --refine --targets "$WS/results/demo_targets.json"
 echo "== refine: GT poses moved by 6 deg / 10 mm (6 images), refined with the GT masks (oracle) and scored"
 python - "$DS" "$WS/results/gtmoved_example-test.csv" <<'PY'
 import sys

@@ -12,7 +12,7 @@ def test_help_lists_working_commands(run_cli):
     listed = {ln.split()[0] for ln in res.out.split("Commands:")[1].splitlines() if ln.strip()}
     assert listed == {"make-example", "validate", "masks", "select-views", "reconstruct",
                       "render-occluded", "export-bop", "train-pose", "render-view", "eval",
-                      "status"}
+                      "refine", "status"}
 
 
 def test_json_dry_run_status_and_config_dump(run_cli, example_root, tmp_path):

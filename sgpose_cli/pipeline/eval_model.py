@@ -122,16 +122,18 @@ def make_refiner(ctx: StepContext, classes: list[int]) -> Refiner:
     """The refiner of `eval --model --refine`: every class's object Gaussian from the workspace
     (exit 3 naming the missing one), the refine config (env > toml > defaults)."""
     from sgpose_cli.refine.config import RefineConfig
-    from sgpose_cli.refine.calibrate import object_surfels
+    from sgpose_cli.pipeline.refine import object_surfels
     from sgpose_cli.steps.config import resolve_checked
 
     cfg = resolve_checked("refine", RefineConfig(), {}, ctx.workspace, ctx.log)
     return Refiner({o: object_surfels(ctx.workspace, o) for o in classes}, cfg)
 
 
-def _wanted(ds: io.BopDataset) -> dict[tuple[int, int], set[int]] | None:
-    """Target objects by (scene, im) of the dataset's targets file; None without one."""
-    tpath = ds.targets_path()
+def _wanted(ds: io.BopDataset, targets: Path | None = None
+            ) -> dict[tuple[int, int], set[int]] | None:
+    """Target objects by (scene, im) of the targets file (default: the dataset's); None
+    without one."""
+    tpath = Path(targets) if targets is not None else ds.targets_path()
     if not tpath.is_file():
         return None
     wanted: dict[tuple[int, int], set[int]] = {}
@@ -141,12 +143,13 @@ def _wanted(ds: io.BopDataset) -> dict[tuple[int, int], set[int]] | None:
 
 
 def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets, solver: str,
-                    refiner: Refiner | None) -> tuple[list, list, list, list, int, int]:
+                    refiner: Refiner | None, targets: Path | None = None
+                    ) -> tuple[list, list, list, list, int, int]:
     """(estimates, targets, seconds per instance, overlays, targets excluded as reconstruction
     views, targets excluded as real training images) of every image of the split."""
     from sgpose_cli.bop.dataset import load_scene
 
-    wanted = _wanted(ds)
+    wanted = _wanted(ds, targets)
     used = used_views(ctx.workspace, model.classes)
     ests, overlays, times, targets, skipped, trained = [], [], [], [], 0, 0
     for sc in ds.scene_ids(split):
@@ -174,11 +177,11 @@ def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets
 
 def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str = "test",
                    oracle_boxes: bool = False, detections: Path | None = None,
-                   solver: str = "patch-pnp", out: Path | None = None, refine: bool = False
-                   ) -> StepRun:
+                   solver: str = "patch-pnp", out: Path | None = None, refine: bool = False,
+                   targets_path: Path | None = None) -> StepRun:
     """Estimate (and refine, on the workspace's object Gaussians) and score; outputs: the
     eval document with this step's extras (`doc`) and the dataset's object labels
-    (`labels`)."""
+    (`labels`); targets_path: a targets file instead of the dataset's."""
     from sgpose_cli.pipeline.evaluate import run_eval
     from sgpose_cli.pose.infer import load_model
 
@@ -193,7 +196,7 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
     ds = io.BopDataset(dataset)
     dets = load_detections(detections) if detections is not None else None
     ests, targets, times, overlays, skipped, trained = _estimate_split(
-        ctx, ds, split, model, dets, solver, refiner)
+        ctx, ds, split, model, dets, solver, refiner, targets_path)
     # BOP's METHOD_DATASET-SPLIT name; the solver is part of the method (both can be kept)
     name = f"sgpose-{Path(model_dir).name}-{solver}{'-refined' if refine else ''}_" \
            f"{ds.root.name}-{split}"

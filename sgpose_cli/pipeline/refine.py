@@ -24,16 +24,29 @@ from sgpose_cli.errors import InvalidInputError, UsageError
 from sgpose_cli.geometry.camera import box_iou_xywh, project_centre, project_pts
 from sgpose_cli.pipeline.common import StepContext, StepRun, as_path, resolve_objs
 from sgpose_cli.pipeline.reconstruct import splat_dir
-from sgpose_cli.refine.calibrate import object_surfels
+from sgpose_cli.refine.calibrate import calibrate_threshold
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.render import SurfelTensors
 from sgpose_cli.refine.rgb import Observation
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.steps.config import resolve_checked, save_run_config
+from sgpose_cli.splat.object_gaussian import load_object
 from sgpose_cli.steps.engine import Unit
+from sgpose_cli.views.views_file import load_views, views_path
 
 DEPTH_MODES = ("auto", "on", "off")
+
+
+def object_surfels(workspace: Path, obj_id: int) -> SurfelTensors:
+    """The refiner's view of a reconstruction: WORKSPACE/splats/obj_XXXXXX/point_cloud.ply as
+    tensors, its silhouette threshold calibrated on WORKSPACE/views/obj_XXXXXX/views.json when
+    that file exists (exit 3 naming the splat file when the object is not reconstructed)."""
+    s = SurfelTensors.of(load_object(workspace, obj_id))
+    vf = views_path(workspace, obj_id)
+    if vf.is_file():
+        s.threshold = calibrate_threshold(s, load_views(vf))
+    return s
 
 
 def refined_name(results: Path) -> str:
@@ -121,7 +134,7 @@ def refine_scene(ctx: StepContext, ds: io.BopDataset, split: str, sc: int, ests:
         img = io.read_image(ds.rgb_path(split, sc, im)).astype(np.float32) / 255.0
         K = scene.camera[im]["cam_K"]
         dpath = ds.depth_path(split, sc, im)
-        dmap = (io.read_image(dpath).astype(np.float32) * scene.camera[im]["depth_scale"]
+        dmap = (io.read_image(dpath).astype(np.float32) * scene.camera[im].get("depth_scale", 1.0)
                 / 1000.0) if depth != "off" and dpath.is_file() else None
         seconds, rows = 0.0, []
         for e in group:

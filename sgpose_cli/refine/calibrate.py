@@ -47,16 +47,3 @@ def calibrate_threshold(s: SurfelTensors, views_doc: dict, max_side: int = 256,
         levels.append(area_threshold(a, mc.sum()))
     return float(np.clip(np.median(levels), 0.05, 0.95)) if levels else 0.5
 
-
-def object_surfels(workspace: Path, obj_id: int) -> SurfelTensors:
-    """The refiner's view of a reconstruction: WORKSPACE/splats/obj_XXXXXX/point_cloud.ply as
-    tensors, its silhouette threshold calibrated on WORKSPACE/views/obj_XXXXXX/views.json when
-    that file exists (exit 3 naming the splat file when the object is not reconstructed)."""
-    from sgpose_cli.splat.object_gaussian import load_object
-    from sgpose_cli.views.views_file import load_views, views_path
-
-    s = SurfelTensors.of(load_object(workspace, obj_id))
-    vf = views_path(workspace, obj_id)
-    if vf.is_file():
-        s.threshold = calibrate_threshold(s, load_views(vf))
-    return s

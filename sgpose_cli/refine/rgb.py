@@ -2,8 +2,9 @@
 
 Each level of a coarse-to-fine schedule (`levels`: ROI resolutions, e.g. a quarter of the
 image's, a half, then the image's own) cuts a square ROI around the pose's projection and the
-mask (`geometry.roi`: the render's camera is `roi_K`, so render and crop align to the pixel) and runs Levenberg-Marquardt on six pose
-parameters, all in ROI pixels of image motion so that one damping and one prior suit them all:
+mask (`geometry.roi`: the render's camera is `roi_K`, so render and crop align to the pixel)
+and runs Levenberg-Marquardt on six pose parameters, all in ROI pixels of image motion so that
+one damping and one prior suit them all:
 
 - p[0:3] rotation about the camera axes through the model origin, the angle times the object's
   projected radius r (px): a turn that moves the silhouette's rim by p px;
@@ -19,7 +20,8 @@ conditioned as the in-plane terms):
 - photometric: the premultiplied render - the image inside the visible mask; without any mask,
   the render composited over the image - the image, so the background cancels;
 - Cauchy weights on the photometric residuals (IRLS), and a prior toward the initial pose
-  (`prior_px` wide, growing with the ROI side).
+  (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`, depth held);
+- per level, the render-domain bias (`_Level._bias`) subtracted from every render.
 
 The Jacobian is by forward differences (6 renders of `render.render_roi`, `step_px` apart),
 then kept up to date by Broyden's rank-one rule from each trial step (one render); a step is
