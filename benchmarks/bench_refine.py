@@ -4,9 +4,11 @@ From the GT poses of real LM-O test instances (none of the reconstruction views)
 a rotation of D degrees about a random axis and a translation of T mm in a random direction
 (depth and lateral alike), each instance is refined against its real image with the object
 Gaussian of an LM-O workspace (e.g. bench_pose.py's: `select-views` + `reconstruct --preset
-cpu`), with GT masks (the oracle row) and without masks. The baseline in the same run is the
+cpu`), with GT masks (the oracle row) and without masks; the first failures with GT masks
+are drawn to WS/refine_failures.png. The baseline in the same run is the
 perturbed pose itself (no refinement); the CAD upper bound refines with surfels sampled on the
-GT meshes (`metrics/cad_surfels.py`) from the same starts. Success: ADD(S) < 0.1 d against the
+GT meshes (`metrics/cad_surfels.py`, threshold calibrated on the same views) from the same
+starts. Success: ADD(S) < 0.1 d against the
 GT mesh (scoring only). Prints success before / after, the median rotation and translation
 errors after, and the milliseconds per instance.
 With `--megapose CSV` (MegaPose's public LM-O estimates, bop_toolkit
@@ -76,7 +78,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
     cfg = RefineConfig()
     torch.set_num_threads(cfg.threads)
     starts = [tuple(float(x) for x in s.split("/")) for s in a.starts.split(",")]
-    rows = []
+    rows, failures = [], []
     for o in objs:
         pts = models[o].pts[::max(1, len(models[o].pts) // 1000)]
         items = instances(ws, ds, o, a.per_object)
@@ -97,16 +99,37 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                                                      full.astype(np.float32))
                                                     if mk == "oracle" else (None, None)))
                         r = refine_pose(s[o], obs, [(R0, t0)], cfg)
+                        ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
+                                     o in SYMMETRIC)
+                        if not ok and mk == "oracle" and len(failures) < 6:
+                            failures.append(failure_overlay(img, K, r, R_g, t_g, models[o],
+                                                            f"obj {o} im {im} {deg:g}/{mm:g}"))
                         rows.append({"obj": o, "im": im, "src": src, "masks": mk,
                                      "start": f"{deg:g} deg / {mm:g} mm", "before": ok0,
-                                     "after": success(r.R, r.t, R_g, t_g, pts,
-                                                      info[o]["diameter"], o in SYMMETRIC),
+                                     "after": ok,
                                      "rot": float(geodesic_deg(r.R, R_g)),
                                      "mm": float(np.linalg.norm(r.t - t_g) * 1000),
                                      "ms": r.seconds * 1000, "visib": scene.gt_info[im][k]
                                      ["visib_fract"]})
         print(f"  obj {o}: {len(items)} instances done", flush=True)
+    if failures:
+        from sgpose_cli.pose.overlays import overlay_sheet
+        overlay_sheet(ws / "refine_failures.png", failures)
+        print(f"  failures (oracle masks): {ws / 'refine_failures.png'}")
     return rows
+
+
+def failure_overlay(img: np.ndarray, K: np.ndarray, r, R_g: np.ndarray, t_g: np.ndarray,
+                    model, label: str):
+    """A pose overlay of a failed refinement: the GT mesh's box at the GT (blue) and at the
+    refined pose (green), cropped to the GT projection."""
+    from sgpose_cli.geometry.camera import project_pts
+    from sgpose_cli.pose.overlays import PoseOverlay, box_corners
+    lo, hi = model.pts.min(0) / 1000.0, model.pts.max(0) / 1000.0
+    uv = project_pts(model.pts[::50] / 1000.0, K, R_g, t_g)
+    box = [*uv.min(0), *(uv.max(0) - uv.min(0))]
+    return PoseOverlay((img * 255).astype(np.uint8), K, r.R, r.t * 1000.0, R_g, t_g * 1000.0,
+                       box, box_corners(lo, hi - lo), label)
 
 
 def cell(rs: list[dict]) -> str:
@@ -205,8 +228,12 @@ def main() -> None:
     objs = [OBJS[n] for n in a.objects.split(",")]
     surfels = {"gaussian": {o: object_surfels(ws, o) for o in objs}}
     if a.cad:
+        import shutil
+
         from sgpose_cli.metrics.cad_surfels import write_cad_splats
-        for o in objs:
+        for o in objs:          # the same views (their threshold calibration), CAD surfels
+            shutil.copytree(ws / "views" / f"obj_{o:06d}", ws / "cad" / "views" / f"obj_{o:06d}",
+                            dirs_exist_ok=True)
             ply = ws / "cad" / "splats" / f"obj_{o:06d}" / "point_cloud.ply"
             if not ply.is_file():
                 write_cad_splats(ds.model_path(o), ply.parent)
