@@ -165,3 +165,33 @@ def test_refine_step_writes_a_csv_that_eval_scores_and_rejects_bad_input(
     io.BopDataset(ds).rgb_path("test", sc, 0).unlink()
     r = run_cli("-q", "-w", ws, "refine", "--dataset", ds, "--results", csv, "--obj", "mug")
     assert r.code == 3 and "000000.png" in r.err
+
+
+def test_segmentation_rles_decode_as_pycocotools_and_our_encoder_write_them(tmp_path):
+    import json
+
+    from pycocotools import mask as coco_mask
+
+    from sgpose_cli.bop.detections import load_segmentations, rle_mask
+    from sgpose_cli.errors import InvalidInputError
+    from sgpose_cli.generate.coco import rle_encode
+    g = np.random.default_rng(0)
+    dets = []
+    for k in range(12):
+        m = np.zeros((37, 53), np.uint8)
+        for _ in range(3):
+            y, x = g.integers(0, 37), g.integers(0, 53)
+            m[y:y + g.integers(1, 15), x:x + g.integers(1, 20)] = 1
+        c = coco_mask.encode(np.asfortranarray(m))
+        c["counts"] = c["counts"].decode()
+        assert np.array_equal(rle_mask(c), m > 0) and np.array_equal(rle_mask(rle_encode(m)), m > 0)
+        dets.append({"scene_id": 2, "image_id": k, "category_id": 1, "score": 0.9,
+                     "bbox": [0, 0, 5, 5], "segmentation": c})
+    f = tmp_path / "seg.json"
+    f.write_text(json.dumps(dets))
+    segs = load_segmentations(f)
+    assert len(segs) == 12 and np.array_equal(rle_mask(segs[(2, 3)][0]["rle"]),
+                                              rle_mask(dets[3]["segmentation"]))
+    f.write_text(json.dumps([{"scene_id": 2, "image_id": 0, "category_id": 1}]))
+    with pytest.raises(InvalidInputError, match=r"\[0\]"):
+        load_segmentations(f)

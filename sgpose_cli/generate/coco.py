@@ -15,7 +15,8 @@ from sgpose_cli.geometry.camera import bbox_from_mask
 
 
 def rle_encode(mask: np.ndarray) -> dict:
-    """Uncompressed COCO RLE {"counts": [...], "size": [h, w]} of a binary mask."""
+    """Uncompressed COCO RLE {"counts": [...], "size": [h, w]} of a binary mask (decoded by
+    `bop.detections.rle_mask`)."""
     flat = np.asarray(mask, bool).reshape(-1, order="F")
     if flat.size == 0:
         return {"counts": [], "size": [int(mask.shape[0]), int(mask.shape[1])]}
@@ -24,18 +25,6 @@ def rle_encode(mask: np.ndarray) -> dict:
     counts = ([0] if flat[0] else []) + runs          # the first run counts zeros
     return {"counts": [int(c) for c in counts], "size": [int(mask.shape[0]),
                                                         int(mask.shape[1])]}
-
-
-def rle_decode(rle: dict) -> np.ndarray:
-    """The binary mask of an uncompressed COCO RLE."""
-    h, w = rle["size"]
-    flat = np.zeros(h * w, bool)
-    pos, val = 0, False
-    for c in rle["counts"]:
-        flat[pos:pos + c] = val
-        pos += c
-        val = not val
-    return flat.reshape((h, w), order="F")
 
 
 def scene_coco(scene_dir: Path, dataset: str, image_ext: str, obj_ids: list[int]) -> dict:

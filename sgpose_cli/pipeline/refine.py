@@ -21,14 +21,14 @@ from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.bop.detections import load_segmentations, rle_mask
 from sgpose_cli.bop.results import check_method_name, format_results, load_results
 from sgpose_cli.errors import InvalidInputError, UsageError
-from sgpose_cli.geometry.camera import box_iou_xywh, project_centre, project_pts
+from sgpose_cli.geometry.camera import box_iou_xywh, project_centre
 from sgpose_cli.pipeline.common import StepContext, StepRun, as_path, resolve_objs
 from sgpose_cli.pipeline.reconstruct import splat_dir
 from sgpose_cli.refine.calibrate import calibrate_threshold
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.render import SurfelTensors
-from sgpose_cli.refine.rgb import Observation
+from sgpose_cli.refine.rgb import Observation, projected_box
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.steps.config import resolve_checked, save_run_config
 from sgpose_cli.splat.object_gaussian import load_object
@@ -65,13 +65,6 @@ def check_mm(path: Path, ests: list[dict]) -> None:
     if len(tz) and np.median(tz) < 10.0:
         raise InvalidInputError(path, f"translations look like metres (median |t_z| "
                                       f"{np.median(tz):.3g}); BOP results are in mm", key="t")
-
-
-def projected_box(s: SurfelTensors, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> list:
-    """[x, y, w, h] of an object's projected opaque centres at pose (R, t m)."""
-    uv = project_pts(s.points, K, R, t)
-    (x0, y0), (x1, y1) = uv.min(0), uv.max(0)
-    return [float(x0), float(y0), float(x1 - x0), float(y1 - y0)]
 
 
 class MaskSource:
@@ -118,13 +111,14 @@ class MaskSource:
         return None, None
 
 
-def refine_scene(ctx: StepContext, ds: io.BopDataset, split: str, sc: int, ests: list[dict],
+def refine_scene(ctx: StepContext, ds: io.BopDataset, split: str, scene, ests: list[dict],
                  objects: dict[int, SurfelTensors], masks: MaskSource, depth: str,
                  cfg: RefineConfig) -> list[dict]:
-    """The scene's estimates refined (objects outside `objects` pass unchanged)."""
+    """The estimates of a loaded scene (`bop.dataset.Scene`) refined (objects outside
+    `objects` pass unchanged)."""
     import torch
     torch.set_num_threads(cfg.threads)
-    scene = load_scene(ds, split, sc)
+    sc = scene.scene_id
     out, label = [], f"refine scene {sc:06d}"
     by_image: dict[int, list[dict]] = {}
     for e in ests:
@@ -193,7 +187,7 @@ def run_refine(ctx: StepContext, dataset: Path, results: Path, split: str = "tes
         mine = [e for e in ests if e["scene_id"] == sc]
 
         def run() -> dict:
-            rows = refine_scene(ctx, ds, split, sc, mine, objects, source, depth, cfg)
+            rows = refine_scene(ctx, ds, split, scenes[sc], mine, objects, source, depth, cfg)
             atomic_write_text(part, format_results(rows))
             return {"estimates": len(rows)}
         return Unit(f"{Path(name).stem}-{sc:06d}", {**params, "scene": sc}, inputs, [part],

@@ -15,6 +15,11 @@ from sgpose_cli.splat.ply import quat_normals
 from sgpose_cli.splat.rasterize import rasterize_surfels
 
 
+def _f32(a) -> torch.Tensor:
+    """A float32 tensor of an array-like."""
+    return torch.as_tensor(np.asarray(a), dtype=torch.float32)
+
+
 @dataclass
 class SurfelTensors:
     """An object Gaussian as float32 tensors (model frame, metres) and what the refiner needs
@@ -40,14 +45,12 @@ class SurfelTensors:
     @staticmethod
     def of(obj: ObjectGaussian, n_points: int = 400) -> SurfelTensors:
         """The tensors of an object (a fixed, evenly strided sample for its box)."""
-        f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
         deg = int(round(np.sqrt(obj.sh.shape[1]))) - 1
-        keep = obj.opacities >= 0.5 if (obj.opacities >= 0.5).sum() >= 16 else \
-            np.ones(len(obj.means), bool)
         step = max(1, len(obj.opaque) // n_points)
-        return SurfelTensors(f(obj.means), f(obj.quats), f(obj.scales), f(obj.opacities),
-                             f(obj.sh), deg, 0.5 * obj.diameter, obj.opaque[::step],
-                             quat_normals(obj.quats[keep]), obj.means[keep])
+        return SurfelTensors(_f32(obj.means), _f32(obj.quats), _f32(obj.scales),
+                             _f32(obj.opacities), _f32(obj.sh), deg, 0.5 * obj.diameter,
+                             obj.opaque[::step], quat_normals(obj.quats[obj.opaque_mask]),
+                             obj.opaque)
 
 
 @torch.no_grad()
@@ -55,9 +58,8 @@ def render_roi(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarray, si
                ) -> dict[str, np.ndarray]:
     """rgb (S,S,3) premultiplied over black, alpha (S,S) and depth (S,S, the median depth in
     m, 0 where none) of the object at pose (R, t m) seen by the size x size camera K."""
-    f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
-    out = rasterize_surfels(s.means, s.quats, s.scales, s.opacities, s.sh, f(K), f(R), f(t),
-                            size, size, sh_degree=s.degree)
+    out = rasterize_surfels(s.means, s.quats, s.scales, s.opacities, s.sh, _f32(K), _f32(R),
+                            _f32(t), size, size, sh_degree=s.degree)
     return {"rgb": out["rgb"].numpy().astype(np.float64),
             "alpha": out["alpha"].numpy().astype(np.float64),
             "depth": out["depth_median"].numpy().astype(np.float64)}

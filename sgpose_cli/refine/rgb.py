@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from sgpose_cli.geometry import roi as groi
-from sgpose_cli.geometry.camera import project_centre, project_pts
+from sgpose_cli.geometry.camera import EMPTY_BOX, mask_box_xyxy, project_centre, project_pts
 from sgpose_cli.pose.geometry import roi_box
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.render import SurfelTensors, render_roi
@@ -81,19 +81,24 @@ class Refined:
     history: list[float] = field(default_factory=list)
 
 
+def projected_box(s: SurfelTensors, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> list:
+    """[x, y, w, h] of an object's projected opaque centres at pose (R, t m)."""
+    uv = project_pts(s.points, K, R, t)
+    (x0, y0), (x1, y1) = uv.min(0), uv.max(0)
+    return [float(x0), float(y0), float(x1 - x0), float(y1 - y0)]
+
+
 def roi_frame(s: SurfelTensors, obs: Observation, R: np.ndarray, t: np.ndarray, level: float,
               cfg: RefineConfig) -> RoiFrame:
     """The ROI of a pose at resolution `level` (ROI px per image px, the side kept within
     [min_side, max_side]): the box of the projected model points and of the mask, padded."""
     h, w = obs.image.shape[:2]
-    uv = project_pts(s.points, obs.K, R, t)
-    x0, y0 = uv.min(0)
-    x1, y1 = uv.max(0)
+    x0, y0, bw, bh = projected_box(s, obs.K, R, t)
+    x1, y1 = x0 + bw, y0 + bh
     for m in (obs.full, obs.visib):
-        if m is not None and (m > 0.5).any():
-            ys, xs = np.nonzero(m > 0.5)
-            x0, y0, x1, y1 = min(x0, xs.min()), min(y0, ys.min()), max(x1, xs.max()), \
-                max(y1, ys.max())
+        mb = mask_box_xyxy(m > 0.5) if m is not None else EMPTY_BOX
+        if mb[0] >= 0:
+            x0, y0, x1, y1 = min(x0, mb[0]), min(y0, mb[1]), max(x1, mb[2]), max(y1, mb[3])
             break
     c, scale = roi_box(np.array([x0, y0, x1 - x0, y1 - y0]), (w, h), None, pad=cfg.pad)
     scale = max(scale, 8.0)
@@ -181,14 +186,15 @@ class _Level:
         self.n = float(self.fr.size ** 2)
         self.renders = 0
         self.w_pho = None
-        self.bias = self._bias()
+        self.bias, self.start = self._bias()
 
-    def _bias(self) -> dict[str, np.ndarray]:
+    def _bias(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """What a render at this level's resolution shows beyond what the image would show of
         the same object (sub-pixel low-pass dilation, soft alpha against a binary mask), at the
         level's start pose: its render minus the mask and image a native-resolution render
         gives after the observation's own resampling. Subtracted from every render of the
-        level, so the residuals compare like with like."""
+        level, so the residuals compare like with like. Returns it and the start pose's render
+        with it subtracted (what `raw` gives at p = 0, rendered once)."""
         fr, s = self.fr, self.s
         side = int(np.clip(round(fr.scale), fr.size, max(fr.size, 192)))
         K_hi = groi.roi_K(self.obs.K, fr.center, fr.scale, side)
@@ -198,17 +204,22 @@ class _Level:
         sigma = FILTER_SIZE * np.sqrt(max(0.0, side ** 2 / fr.size ** 2 - 1.0))
         down = lambda a: cv2.resize(_blur(a.astype(np.float32), sigma), (fr.size, fr.size),  # noqa
                                     interpolation=cv2.INTER_LINEAR).astype(np.float64)
-        return {"alpha": lo["alpha"] - down((hi["alpha"] > s.threshold).astype(np.float32)),
-                "rgb": lo["rgb"] - down(hi["rgb"]), "depth": 0.0}
+        start = {"alpha": down((hi["alpha"] > s.threshold).astype(np.float32)),
+                 "rgb": down(hi["rgb"])}
+        return {k: lo[k] - v for k, v in start.items()}, start
 
     def pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return apply(self.R, self.t, p, self.obs.K, self.fr)
 
     def raw(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        R, t = self.pose(p)
-        self.renders += 1
-        ren = render_roi(self.s, R, t, self.fr.K, self.fr.size)
-        ren = {k: v - self.bias[k] for k, v in ren.items()}
+        """(silhouette, photometric) residuals of the pose p, its render less the bias."""
+        if not np.any(p):
+            ren = self.start
+        else:
+            R, t = self.pose(p)
+            self.renders += 1
+            out = render_roi(self.s, R, t, self.fr.K, self.fr.size)
+            ren = {k: out[k] - b for k, b in self.bias.items()}
         if self.blur > 0:
             ren = {k: _blur(v, self.blur) for k, v in ren.items()}
         return residuals(ren, self.cr, self.cfg)
@@ -274,7 +285,6 @@ def refine_rgb(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.nda
     """The refined pose of the best hypothesis (R, t in m): every hypothesis runs the first
     level, the lowest cost runs the others."""
     t0 = time.perf_counter()
-    R0, tt0 = hypotheses[0]
     renders, best = 0, None
     for R, t in hypotheses:
         lv = _Level(s, obs, R, t, R, t, 0, cfg)

@@ -34,10 +34,15 @@ class ObjectGaussian:
     path: Path | None = None
 
     @functools.cached_property
-    def opaque(self) -> np.ndarray:
-        """(M,3) centres with opacity >= 0.5 (the object's own point cloud, m)."""
+    def opaque_mask(self) -> np.ndarray:
+        """(N,) bool: the surfels with opacity >= 0.5, or all of them when fewer than 16 are."""
         keep = self.opacities >= 0.5
-        return self.means[keep] if keep.sum() >= 16 else self.means
+        return keep if keep.sum() >= 16 else np.ones_like(keep)
+
+    @functools.cached_property
+    def opaque(self) -> np.ndarray:
+        """(M,3) centres of the opaque surfels (the object's own point cloud, m)."""
+        return self.means[self.opaque_mask]
 
     @functools.cached_property
     def diameter(self) -> float:

@@ -11,7 +11,7 @@ import numpy as np
 
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.splat.object_gaussian import ObjectGaussian
-from sgpose_cli.splat.ply import SplatModel, parse_header, vertex_data
+from sgpose_cli.splat.ply import parse_header, quat_normals, vertex_data
 from sgpose_cli.splat.sh import C0 as SH_C0
 from sgpose_cli.steps.atomic import atomic_write_bytes
 
@@ -19,12 +19,9 @@ from sgpose_cli.steps.atomic import atomic_write_bytes
 def write_point_cloud(path: Path, obj: ObjectGaussian) -> np.ndarray:
     """A binary PLY of the object's opaque centres (mm) with normals and colours; returns the
     points (mm)."""
-    keep = obj.opacities >= 0.5
-    if keep.sum() < 16:
-        keep = np.ones_like(keep)
-    pts = obj.means[keep] * 1000.0
-    nrm = SplatModel(obj.means[keep], obj.quats[keep], obj.scales[keep], obj.opacities[keep],
-                     obj.sh[keep]).normals()
+    keep = obj.opaque_mask
+    pts = obj.opaque * 1000.0
+    nrm = quat_normals(obj.quats[keep])
     rgb = np.clip((SH_C0 * obj.sh[keep, 0] + 0.5) * 255, 0, 255).astype(np.uint8)
     dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"),
                    ("nz", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
