@@ -14,22 +14,19 @@ Run: .venv/bin/python benchmarks/pose_checkpoints.py --workspace WS --dataset WS
 from __future__ import annotations
 
 import argparse
-import io
 from pathlib import Path
 
 from bench_pose import sg  # (its _common import puts the repository on sys.path)
 
-import torch
-
-from sgpose_cli.steps.atomic import atomic_write_bytes
+from sgpose_cli import torch_files
 
 
 def checkpoint_model(final: dict, ckpt: dict, out_dir: Path) -> None:
     """Write out_dir/model.pt: the final model's config, classes and boxes (its loaded
     model.pt) with a loaded checkpoint's weights."""
-    buf = io.BytesIO()
-    torch.save({**final, "net": ckpt["net"]}, buf)
-    atomic_write_bytes(out_dir / "model.pt", buf.getvalue())
+    from sgpose_cli.pose.infer import MODEL_FORMAT, MODEL_VERSION
+    torch_files.save(out_dir / "model.pt", {**final, "format": MODEL_FORMAT,
+                                            "version": MODEL_VERSION, "net": ckpt["net"]})
 
 
 def rebuilt_fields(ws: Path, name: str, preset: str, iterations: int) -> tuple[dict, str]:
@@ -65,10 +62,10 @@ def main() -> None:
     if a.preset is not None:
         final, want_hash = rebuilt_fields(a.workspace, a.name, a.preset, a.iterations)
     else:
-        final = torch.load(a.workspace / "pose" / a.name / "model.pt", weights_only=False)
+        final = torch_files.load(a.workspace / "pose" / a.name / "model.pt", "model")
     rows = []
     for path in sorted(a.snapshots.glob("*.pt")):
-        ckpt = torch.load(path, weights_only=False)
+        ckpt = torch_files.load(path, "checkpoint")
         if want_hash is not None and ckpt.get("hash") != want_hash:
             raise SystemExit(f"{path}: trained with another config than --preset "
                              f"{a.preset} --iterations {a.iterations} resolves here")

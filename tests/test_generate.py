@@ -102,8 +102,9 @@ def test_export_loads_validates_and_is_gdrnpp_and_coco_shaped(run_cli, recon_ws,
     dec = mu.decode(mu.frPyObjects(a["segmentation"], *a["segmentation"]["size"])).astype(bool)
     vis = io.read_mask(root / "train_pbr/000000/mask_visib" / f"{a['image_id']:06d}_000000.png")
     assert np.array_equal(dec, vis) and a["area"] == int(vis.sum())
-    # the workspace split is linked, not moved
-    assert (ws / "train_pbr/000000/scene_gt.json").samefile(root / "train_pbr/000000/scene_gt.json")
+    # the workspace split is copied: same bytes, no shared file
+    src, dst = ws / "train_pbr/000000/scene_gt.json", root / "train_pbr/000000/scene_gt.json"
+    assert src.read_bytes() == dst.read_bytes() and not src.samefile(dst)
     real = res.json()["units"][0]["train_real"]
     views = [json.loads((ws / f"views/obj_00000{o}/views.json").read_text()) for o in (1, 2)]
     held = {r["im_id"] for d in views for r in d["heldout"]}

@@ -87,7 +87,7 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
     used = {r["im_id"] for r in views["selected"]}
     assert not any(t["obj_id"] == 1 and t["im_id"] in used for t in targets)
     # a model that trained on a real image: no object is scored on it
-    st = torch.load(ws / "pose/example/model.pt", weights_only=False)
+    st = torch.load(ws / "pose/example/model.pt")       # plain torch opens it (weights_only)
     assert {tuple(x) for x in st["real_images"]} == _train_real_images(ws / "bop/example")
     first = (targets[0]["scene_id"], targets[0]["im_id"])
     st["real_images"] = sorted(set(map(tuple, st["real_images"])) | {first})
@@ -129,11 +129,42 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
     r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
                 "--detections", bad)
     assert r.code == 3 and "bad.json" in r.err and "[0]" in r.err
+    # negative sizes: exit 3 naming the entry; boxes beyond the image are clipped
+    first = dict(coco[0])
+    for k, box in enumerate(([10, 10, -5, 20], [700, 10, 50, 50])):
+        f = tmp_path / f"edge{k}.json"
+        f.write_text(json.dumps([{**first, "bbox": box}]))
+        r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                    "--detections", f, "--out", tmp_path / f"edge{k}", "--json")
+        assert r.code == 3 and str(f) in r.err and "Traceback" not in r.err, r.err
+        assert ("[0].bbox" in r.err) == (k == 0)          # the second: nothing left to estimate
+    wide = [{**d, "bbox": [d["bbox"][0] - 1000, d["bbox"][1], d["bbox"][2] + 1000,
+                           d["bbox"][3]]} for d in coco]      # from x = -1000 to x + w
+    by_hand = [{**d, "bbox": [0, d["bbox"][1], d["bbox"][0] + d["bbox"][2], d["bbox"][3]]}
+               for d in coco]                                  # the same cut at x = 0
+    got = []
+    for k, dets in enumerate((wide, by_hand)):
+        f = tmp_path / f"clip{k}.json"
+        f.write_text(json.dumps(dets))
+        r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                    "--detections", f, "--out", tmp_path / f"clip{k}", "--json")
+        assert r.code == 0, r.err
+        got.append(_poses(r.json()["results"]))
+    assert got[0] == got[1]
+    # detections of an object the model lacks only: exit 3 naming the file, and no CSV left
+    res_dir = ws / "results"
+    before = set(res_dir.iterdir())
+    f = tmp_path / "other.json"
+    f.write_text(json.dumps([{**first, "category_id": 99}]))
+    r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                "--detections", f, "--out", tmp_path / "other", "--json")
+    assert r.code == 3 and str(f) in r.err and "99" in r.err
+    assert set(res_dir.iterdir()) == before
 
 
 def _train_real_images(root) -> set[tuple[int, int]]:
     """(scene, im_id) of an export's train_real images."""
-    return {(int(sd.name), int(p.stem)) for sd in (root / "train_real").iterdir()
+    return {(int(sd.name), int(p.stem)) for sd in (root / "train_real").glob("[0-9]*")
             for p in (sd / "rgb").iterdir()}
 
 

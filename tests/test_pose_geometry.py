@@ -8,6 +8,7 @@ import torch
 
 from sgpose_cli.geometry import roi as groi
 from sgpose_cli.geometry.rotations import random_rotation
+from sgpose_cli.geometry.sampling import farthest_points
 from sgpose_cli.pose import geometry as pg
 
 
@@ -76,11 +77,21 @@ def test_roi_crop_maps_the_box_centre_to_the_crop_centre():
 def test_farthest_points_spread_over_the_cloud():
     g = np.random.default_rng(5)
     pts = g.normal(size=(2000, 3))
-    f = pg.farthest_points(pts, 8)
+    f = farthest_points(pts, 8)
     d = np.linalg.norm(f[:, None] - f[None], axis=-1)[np.triu_indices(8, 1)]
     rnd = pts[:8]
     dr = np.linalg.norm(rnd[:, None] - rnd[None], axis=-1)[np.triu_indices(8, 1)]
     assert d.min() > dr.min() and len({tuple(p) for p in f}) == 8
+    # against a brute force: each next point maximises its distance to start + those taken
+    few = pts[:300]
+    for start, origin in (("centroid", few.mean(0)),
+                          ("box_centre", (few.max(0) + few.min(0)) / 2)):
+        f = farthest_points(few, 6, start)
+        taken = [origin]
+        for p in f:
+            dist = np.min([np.linalg.norm(few - q, axis=1) for q in taken], 0)
+            assert np.isclose(dist.max(), np.min([np.linalg.norm(p - q) for q in taken]))
+            taken.append(p)
 
 
 def test_pnp_ransac_recovers_a_pose_from_noiseless_correspondences():

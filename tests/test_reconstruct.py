@@ -564,3 +564,14 @@ def test_ssim_equals_scikit_image():
     ours = ssim_map(torch.as_tensor(a), torch.as_tensor(b)).numpy()
     assert np.allclose(ours[5:-5, 5:-5], full.mean(-1)[5:-5, 5:-5], atol=1e-6)
     assert 0.05 < ours.mean() < 0.9          # a real difference, not two identical images
+
+
+def test_reconstruct_writes_a_turntable_of_the_object(recon_ws):
+    import imageio.v3 as iio
+    frames = iio.imread(recon_ws / "splats/obj_000001/turntable.gif")
+    assert frames.shape[:3] == (36, 160, 160)
+    rgb = frames[..., :3].astype(int)
+    obj = (rgb < 235).any(-1)                          # not the white background
+    share = obj.mean((1, 2))
+    assert share.min() > 0.05 and share.max() < 0.9     # the object in every frame, framed
+    assert np.abs(rgb[0] - rgb[9]).mean() > 2           # a quarter turn shows another side

@@ -12,6 +12,15 @@ from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError
 
 
+def _box(path: Path, key: str, box) -> list[float]:
+    """A detection's [x, y, w, h] (px): four finite numbers with w, h >= 0 (exit 3 naming the
+    entry otherwise). Boxes reaching beyond the image are clipped where they are used."""
+    b = io.parse_floats(path, key, box, 4)
+    if b[2] < 0 or b[3] < 0:
+        raise InvalidInputError(path, f"box {b.tolist()} has a negative size", key=key)
+    return b.tolist()
+
+
 def load_detections(path: Path) -> dict[tuple[int, int], list[dict]]:
     """Boxes by (scene, im_id) from the BOP22 COCO list or the GDRNPP dict format."""
     data = io.load_json(path)
@@ -21,7 +30,8 @@ def load_detections(path: Path) -> dict[tuple[int, int], list[dict]]:
             try:
                 key = (int(d["scene_id"]), int(d["image_id"]))
                 out.setdefault(key, []).append({"obj_id": int(d["category_id"]),
-                                                "bbox": d["bbox"], "score": float(d["score"])})
+                                                "bbox": _box(path, f"[{k}].bbox", d["bbox"]),
+                                                "score": float(d["score"])})
             except (KeyError, TypeError, ValueError):
                 raise InvalidInputError(path, "expected scene_id, image_id, category_id, bbox, "
                                               "score", key=f"[{k}]") from None
@@ -31,7 +41,8 @@ def load_detections(path: Path) -> dict[tuple[int, int], list[dict]]:
                 sc, im = (int(x) for x in str(key).split("/"))
                 for d in dets:
                     out.setdefault((sc, im), []).append({"obj_id": int(d["obj_id"]),
-                                                         "bbox": d["bbox_est"],
+                                                         "bbox": _box(path, f"{key}.bbox_est",
+                                                                      d["bbox_est"]),
                                                          "score": float(d.get("score", 1.0))})
             except (KeyError, TypeError, ValueError):
                 raise InvalidInputError(path, "expected {\"scene/im\": [{obj_id, bbox_est, "

@@ -463,11 +463,28 @@ def xyz_crop_file(xyz_dir: Path, im_id: int, gt_id: int) -> Path:
     return Path(xyz_dir) / f"{im_id:06d}_{gt_id:06d}-xyz.pkl"
 
 
-class BopDataset:
-    """Path templates of a BOP-scenewise dataset root (bop_toolkit `dataset_params.py`)."""
+XYZ_LAYOUTS = ("gdrnpp", "bop")
+"""Where a dataset keeps its XYZ crops: gdrnpp, <split>/xyz_crop/ (GDRNPP's default
+`xyz_root`; bop_toolkit's `get_present_scene_ids` then trips on the non-numeric folder); bop,
+xyz_crop/<split>/ (split folders hold scenes only)."""
 
-    def __init__(self, root: str | Path, must_exist: bool = True):
+
+def xyz_root(root: Path, split: str, layout: str) -> Path:
+    """The XYZ-crop folder of a split under a layout (XYZ_LAYOUTS)."""
+    if layout not in XYZ_LAYOUTS:
+        raise ValueError(f"xyz layout {layout!r} is not one of {XYZ_LAYOUTS}")
+    return Path(root) / split / "xyz_crop" if layout == "gdrnpp" else \
+        Path(root) / "xyz_crop" / split
+
+
+class BopDataset:
+    """Path templates of a BOP-scenewise dataset root (bop_toolkit `dataset_params.py`);
+    xyz_layout: where its XYZ crops are (XYZ_LAYOUTS; None: gdrnpp where
+    <split>/xyz_crop/ exists, else bop)."""
+
+    def __init__(self, root: str | Path, must_exist: bool = True, xyz_layout: str | None = None):
         self.root = Path(root)
+        self.xyz_layout = xyz_layout
         if must_exist and not self.root.is_dir():
             raise InvalidInputError(self.root, "dataset folder is missing")
 
@@ -498,9 +515,15 @@ class BopDataset:
     def depth_path(self, split: str, scene_id: int, im_id: int) -> Path:
         return depth_file(self.scene_dir(split, scene_id), im_id)
 
+    def xyz_root(self, split: str) -> Path:
+        """The split's XYZ-crop folder (GDRNPP's `xyz_root`) under this dataset's layout."""
+        layout = self.xyz_layout or \
+            ("gdrnpp" if xyz_root(self.root, split, "gdrnpp").is_dir() else "bop")
+        return xyz_root(self.root, split, layout)
+
     def xyz_crop_dir(self, split: str, scene_id: int) -> Path:
-        """xyz_crop/<split>/{scene:06d}/ (the export's GDRNPP `xyz_root` of the split)."""
-        return self.root / "xyz_crop" / split / f"{scene_id:06d}"
+        """{xyz_root}/{scene:06d}/ of a split's scene."""
+        return self.xyz_root(split) / f"{scene_id:06d}"
 
     def xyz_crop_path(self, split: str, scene_id: int, im_id: int, gt_id: int) -> Path:
         return xyz_crop_file(self.xyz_crop_dir(split, scene_id), im_id, gt_id)

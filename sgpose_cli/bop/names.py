@@ -50,3 +50,16 @@ def obj_label(obj_id: int, extra_names: dict[int, str] | None = None) -> str:
     if extra_names and obj_id in extra_names:
         return extra_names[obj_id]
     return LM_ID2NAME.get(obj_id, str(obj_id))
+
+
+_PLAIN_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def check_plain_name(value: str, option: str) -> str:
+    """value when it is a plain name (letters, digits, `_`, `-`), the only kind a split,
+    dataset or unit folder may have (a `/` or `..` would write outside the workspace);
+    UsageError (exit 2) naming the option otherwise."""
+    from sgpose_cli.errors import UsageError
+    if not isinstance(value, str) or not _PLAIN_RE.match(value):
+        raise UsageError(f"{option} {value!r}: use a plain name (letters, digits, _ and -)")
+    return value

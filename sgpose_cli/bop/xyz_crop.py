@@ -3,25 +3,19 @@
 metres, zero off the object; "xyxy": [x0, y0, x1, y1] inclusive, the full mask's box}. An
 instance with an empty mask gets a zero crop of the whole image.
 
-Reading never runs code from the file: the unpickler resolves only the numpy names an array
-pickle needs (numpy 1.x `numpy.core` and 2.x `numpy._core` spellings) and refuses the rest.
+Files are `bop.portable_pickle` pickles: they load under numpy 1.x (GDRNPP's) and 2.x, and
+reading never runs code from the file.
 """
 
 from __future__ import annotations
 
-import io
-import pickle
 from pathlib import Path
 
 import numpy as np
 
+from sgpose_cli.bop import portable_pickle
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.geometry.camera import mask_box_xyxy
-from sgpose_cli.steps.atomic import atomic_write_bytes
-
-_NUMPY_CORE = ("numpy.core", "numpy._core")              # numpy 1.x, 2.x
-_CORE_NAMES = {("multiarray", "_reconstruct"), ("multiarray", "scalar"),
-               ("numeric", "_frombuffer")}                  # protocol <= 4, and 5
 
 
 def encode(xyz: np.ndarray, mask: np.ndarray, box: list[int] | None = None) -> dict:
@@ -37,44 +31,15 @@ def encode(xyz: np.ndarray, mask: np.ndarray, box: list[int] | None = None) -> d
 
 
 def write(path: Path, xyz: np.ndarray, mask: np.ndarray, box: list[int] | None = None) -> None:
-    """Write one instance's file atomically (pickle protocol 4)."""
-    atomic_write_bytes(path, pickle.dumps(encode(xyz, mask, box), protocol=4))
-
-
-class _ArrayUnpickler(pickle.Unpickler):
-    """Resolves the names of a pickled numpy array only."""
-
-    def find_class(self, module: str, name: str):
-        if module == "numpy" and name in ("ndarray", "dtype"):
-            return getattr(np, name)
-        if (module, name) == ("_codecs", "encode"):       # bytes in protocols 0-2
-            import _codecs
-            return _codecs.encode
-        pkg, _, sub = module.rpartition(".")
-        if pkg in _NUMPY_CORE and (sub, name) in _CORE_NAMES:
-            return getattr(_numpy_core(sub), name)
-        raise pickle.UnpicklingError(f"refused {module}.{name}")
-
-
-def _numpy_core(sub: str):
-    """numpy's `multiarray` or `numeric` module, wherever this numpy keeps it."""
-    import importlib
-    try:
-        return importlib.import_module(f"numpy._core.{sub}")
-    except ImportError:                                   # numpy < 2
-        return importlib.import_module(f"numpy.core.{sub}")
+    """Write one instance's file atomically (a portable pickle)."""
+    portable_pickle.dump(path, encode(xyz, mask, box))
 
 
 def load(path: Path) -> dict:
     """One file's {"xyz_crop": float16 array, "xyxy": [x0, y0, x1, y1]} (exit 3 naming the
     file when it is missing, not such a pickle, or names anything but numpy arrays)."""
     path = Path(path)
-    try:
-        crop = _ArrayUnpickler(io.BytesIO(path.read_bytes())).load()
-    except FileNotFoundError:
-        raise InvalidInputError(path, "XYZ crop is missing") from None
-    except (pickle.UnpicklingError, EOFError, AttributeError, ValueError, TypeError) as e:
-        raise InvalidInputError(path, f"not an XYZ crop pickle ({e})") from None
+    crop = portable_pickle.load(path, "XYZ crop")
     if not isinstance(crop, dict) or not isinstance(crop.get("xyz_crop"), np.ndarray) or \
             len(crop.get("xyxy", ())) != 4:
         raise InvalidInputError(path, "expected {xyz_crop: array, xyxy: [x0, y0, x1, y1]}")

@@ -60,7 +60,7 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
     if model_dir is not None:
         from sgpose_cli.pipeline.eval_model import run_eval_model
         run = run_eval_model(sctx, dataset, model_dir, split, oracle_boxes, detections, solver,
-                             out, refine, targets_path)
+                             out, refine, targets_path, split_objs(objs))
     else:
         run = run_eval(sctx, dataset, results_path, split, targets_path, split_objs(objs), out)
     res, doc, label = run.results[0], run.outputs["doc"], run.outputs["labels"]

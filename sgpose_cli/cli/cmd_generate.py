@@ -81,10 +81,19 @@ def render_occluded_cmd(ctx: click.Context, objs, poses, backgrounds, eval_model
                    "every view (eval --model then scores none of them, for any object).")
 @click.option("--split", default="train_pbr", show_default=True,
               help="The rendered split to export.")
+@click.option("--layout", "xyz_layout", type=click.Choice(["gdrnpp", "bop"]), default="gdrnpp",
+              show_default=True,
+              help="gdrnpp: XYZ crops in <split>/xyz_crop/, GDRNPP's default xyz_root; bop: in "
+                   "xyz_crop/<split>/, so split folders hold scenes only (bop_toolkit's scene "
+                   "listing needs that).")
+@click.option("--link", is_flag=True,
+              help="Hard-link the rendered split instead of copying it: saves disk, but the "
+                   "export then shares its files with the workspace, and a change to one "
+                   "changes the other.")
 @step_options
 @click.pass_context
-def export_bop_cmd(ctx: click.Context, name, symmetries, include_real, real_scope, split, force,
-                   dry_run, as_json, checksum, wait) -> None:
+def export_bop_cmd(ctx: click.Context, name, symmetries, include_real, real_scope, split,
+                   xyz_layout, link, force, dry_run, as_json, checksum, wait) -> None:
     """Write WORKSPACE/bop/NAME/: the rendered split(s), COCO annotations, GDRNPP xyz crops,
     point-cloud models with models_info.json; then check it."""
     from sgpose_cli.pipeline.export_bop import run_export_bop
@@ -92,6 +101,6 @@ def export_bop_cmd(ctx: click.Context, name, symmetries, include_real, real_scop
     app: AppContext = ctx.obj
     t0 = time.time()
     run = run_export_bop(step_context(app, force, dry_run, checksum, wait), name, symmetries,
-                         include_real, split, real_scope)
+                         include_real, split, real_scope, xyz_layout, link)
     report(app, "export-bop", run.results, as_json, t0, human=lambda: echo_info(run.results),
            dry_run=dry_run, outputs=run.outputs)

@@ -20,12 +20,17 @@ def status_cmd(app: AppContext, as_json: bool) -> None:
     """Show each step and unit of the workspace with its done-marker, and any temporaries an
     interrupted run left (the unit's next run removes them)."""
     from sgpose_cli.steps.atomic import find_tmp
-    from sgpose_cli.steps.engine import list_markers
+    from sgpose_cli.steps.engine import list_markers, marker_state
 
     markers = list_markers(app.workspace)
-    rows = [{"step": m.get("step"), "unit": m.get("unit"), "finished": m.get("finished"),
-             "params_hash": str(m.get("params_hash") or "")[:12],
-             "broken": m.get("broken", False)} for m in markers]
+    rows = []
+    for m in markers:
+        why = "broken marker" if m.get("broken") else marker_state(m, app.workspace)
+        rows.append({"step": m.get("step"), "unit": m.get("unit"), "finished": m.get("finished"),
+                     "params_hash": str(m.get("params_hash") or "")[:12],
+                     "broken": m.get("broken", False),
+                     "state": "done" if why == "done" else "stale",
+                     "reason": "" if why == "done" else why})
     stale = [str(p) for p in find_tmp(app.workspace)]
     if as_json:
         sys.stdout.write(json.dumps({"workspace": str(app.workspace), "units": rows,
@@ -34,7 +39,8 @@ def status_cmd(app: AppContext, as_json: bool) -> None:
     if not rows:
         click.echo(f"no step has run in {app.workspace}")
     for r in rows:
-        flag = " (broken marker: the unit runs again)" if r["broken"] else ""
+        flag = " (broken marker: the unit runs again)" if r["broken"] else \
+            (f" STALE: {r['reason']} (the unit runs again)" if r["state"] == "stale" else "")
         click.echo(f"{r['step']:<14} {r['unit']:<28} done {r['finished']}{flag}")
     for p in stale:
         click.echo(f"stale temporary: {p} (left by an interrupted run; removed when its unit "

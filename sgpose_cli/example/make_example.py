@@ -103,8 +103,10 @@ def make_example(out: Path, cfg: ExampleConfig) -> dict:
         io.save_ply(ds.model_path(oid), m, binary=False)
     info = {oid: io.models_info_from_points(m.pts) for oid, m in models.items()}
     io.save_json(ds.models_dir() / "models_info.json", info)
-    for oid, m in models.items():  # the evaluation models are the same meshes here
-        io.save_ply(ds.root / "models_eval" / f"obj_{oid:06d}.ply", m, binary=True)
+    # the evaluation models are the same meshes here; ASCII like models/: GDRNPP's is_binary
+    # takes a trimesh binary mesh for UTF-16 text under chardet 7 (tests/gdrnpp_readers.py)
+    for oid, m in models.items():
+        io.save_ply(ds.root / "models_eval" / f"obj_{oid:06d}.ply", m, binary=False)
     io.save_json(ds.root / "models_eval" / "models_info.json", info)
     io.save_json(ds.root / "camera.json", {"cx": LM_K[0, 2], "cy": LM_K[1, 2], "depth_scale": 1.0,
                                             "fx": LM_K[0, 0], "fy": LM_K[1, 1],

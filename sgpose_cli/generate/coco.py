@@ -1,8 +1,9 @@
 """`scene_gt_coco.json` of a BOP scene as bop_toolkit's `scripts/calc_gt_coco.py` writes it:
 categories per object, one image entry per image, one annotation per instance with a visible
-pixel: the amodal box (of the full mask), the visible mask as uncompressed COCO RLE
-(`pycoco_utils.binary_mask_to_rle`: column-major run lengths starting with the zeros), area =
-visible pixels, `ignore` when visib_fract < 0.1."""
+pixel: the amodal box (of the full mask; w = max - min + 1 as `pycoco_utils.
+bbox_from_binary_mask`, one pixel wider than scene_gt_info's), the visible mask as
+uncompressed COCO RLE (`pycoco_utils.binary_mask_to_rle`: column-major run lengths starting
+with the zeros), area = visible pixels, `ignore` when visib_fract < 0.1."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from sgpose_cli.bop import io
-from sgpose_cli.geometry.camera import bbox_from_mask
+from sgpose_cli.geometry.camera import coco_bbox_from_mask
 
 
 def rle_encode(mask: np.ndarray) -> dict:
@@ -46,7 +47,7 @@ def scene_coco(scene_dir: Path, dataset: str, image_ext: str, obj_ids: list[int]
                 continue
             full = io.read_mask(io.mask_file(scene_dir, im_id, gt_id))
             anns.append({"id": len(anns) + 1, "image_id": im_id, "category_id": g["obj_id"],
-                         "iscrowd": 0, "area": int(vis.sum()), "bbox": bbox_from_mask(full | vis),
+                         "iscrowd": 0, "area": int(vis.sum()), "bbox": coco_bbox_from_mask(full),
                          "segmentation": rle_encode(vis), "width": w, "height": h,
                          "ignore": bool(info[im_id][gt_id]["visib_fract"] < 0.1)})
     return {"info": {"description": dataset, "url": "", "version": "1.0", "year": 2026,

@@ -1,12 +1,14 @@
 """`sgpose export-bop`: a self-contained BOP dataset from the workspace's rendered split(s)
 and reconstructions, and its consistency checks.
 
-Layout of WORKSPACE/bop/NAME/: camera.json, dataset_info.json, <split>/ (hard links of the
-rendered chunks, copies where links are impossible; never moved), scene_gt_coco.json per scene,
-xyz_crop/<split>/{scene:06d}/{im:06d}_{gt:06d}-xyz.pkl (GDRNPP `xyz_root`: model-frame metres,
-float16), models/ and models_eval/ (a point-cloud PLY per object in mm: the opaque surfel
-centres with colours and normals, and models_info.json from them; symmetries only from the
-user's file).
+Layout of WORKSPACE/bop/NAME/: camera.json (the split's depth scale), dataset_info.json,
+<split>/ (copies of the rendered chunks: the export shares no file with the workspace, unless
+asked to hard-link), scene_gt_coco.json per scene, the XYZ crops
+{scene:06d}/{im:06d}_{gt:06d}-xyz.pkl (model-frame metres, float16) under <split>/xyz_crop/
+(layout gdrnpp, GDRNPP's default `xyz_root`) or xyz_crop/<split>/ (layout bop), models/ and
+models_eval/ (a point-cloud PLY per object in mm: the opaque surfel centres with colours and
+normals; models_info.json from them, symmetries only from the user's file; fps_points.pkl in
+GDRNPP's keys), gdrnpp/ (the files a GDRNPP checkout needs, `generate.gdrnpp_files`).
 """
 
 from __future__ import annotations
@@ -18,29 +20,78 @@ from pathlib import Path
 
 import numpy as np
 
-from sgpose_cli.bop import io, xyz_crop
+from sgpose_cli.bop import io, portable_pickle, xyz_crop
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.generate.coco import scene_coco
 from sgpose_cli.geometry.camera import bbox_from_mask, project_pts
+from sgpose_cli.geometry.sampling import farthest_points
 from sgpose_cli.splat.object_gaussian import ObjectGaussian
 from sgpose_cli.splat.point_cloud import write_point_cloud
 from sgpose_cli.steps.atomic import atomic_write_text
 
 
-def link_tree(src: Path, dst: Path) -> int:
-    """Hard-link every file of src under dst (copy across file systems); returns the count."""
+FPS_COUNTS = (4, 8, 12, 16, 20, 32, 64, 128, 256)
+"""The `fps<N>_and_center` entries of GDRNPP's fps_points.pkl (`tools/lmo/lmo_1_compute_fps.py`)."""
+
+
+def copy_tree(src: Path, dst: Path, link: bool = False) -> int:
+    """Copy every file of src under dst, keeping mtimes; link: hard links instead (the export
+    then shares inodes with src, so a later change to either changes both; copies across file
+    systems). Returns the count."""
     n = 0
     for dirpath, _, files in os.walk(src):
         rel = Path(dirpath).relative_to(src)
         (dst / rel).mkdir(parents=True, exist_ok=True)
         for f in files:
-            try:
-                os.link(Path(dirpath) / f, dst / rel / f)
-            except OSError:
-                shutil.copy2(Path(dirpath) / f, dst / rel / f)
+            if link:
+                try:
+                    os.link(Path(dirpath) / f, dst / rel / f)
+                    n += 1
+                    continue
+                except OSError:
+                    pass
+            shutil.copy2(Path(dirpath) / f, dst / rel / f)
             n += 1
     return n
+
+
+def fps_points(points_mm: dict[int, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+    """GDRNPP's fps_points.pkl content: {str(obj_id): {fps<N>_and_center: (N+1,3) float64 m,
+    the N farthest points from the box centre (GDRNPP's `init_center`), then the points'
+    mean}} from each model's points (mm)."""
+    out = {}
+    for o, pts in points_mm.items():
+        m = np.asarray(pts, np.float64) / 1000.0
+        far = farthest_points(m, max(FPS_COUNTS), start="box_centre")
+        mean = m.mean(0, keepdims=True)
+        out[str(o)] = {f"fps{k}_and_center": np.concatenate([far[:k], mean], 0)
+                       for k in FPS_COUNTS}
+    return out
+
+
+def camera_json(source_cam: dict | None, split_dir: Path) -> dict:
+    """camera.json of the export: the source's intrinsics (or the split's first camera and
+    image size), with the split's one depth scale (exit 3 naming the file when its frames
+    disagree: GDRNPP and BlenderProc read one value)."""
+    scales, first = set(), None
+    for sd in sorted(p for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit()):
+        cams = io.load_scene_camera(sd / "scene_camera.json")
+        scales |= {round(float(c["depth_scale"]), 9) for c in cams.values()}
+        if first is None and cams:
+            im = min(cams)
+            first = (cams[im]["cam_K"], io.read_image(io.rgb_file(sd, im)).shape[:2])
+    if len(scales) > 1:
+        raise InvalidInputError(split_dir, f"frames hold several depth scales {sorted(scales)}",
+                                key="depth_scale")
+    cam = dict(source_cam or {})
+    if not cam and first is not None:
+        K, (h, w) = first
+        cam = {"cx": float(K[0, 2]), "cy": float(K[1, 2]), "fx": float(K[0, 0]),
+               "fy": float(K[1, 1]), "width": int(w), "height": int(h)}
+    if scales:
+        cam["depth_scale"] = scales.pop()
+    return cam
 
 
 def load_symmetries(path: Path) -> dict[int, dict]:
@@ -76,13 +127,15 @@ def load_symmetries(path: Path) -> dict[int, dict]:
 
 def write_models(root: Path, objects: dict[int, ObjectGaussian], symmetries: dict[int, dict]
                  ) -> dict[int, dict]:
-    """models/ and models_eval/ of point clouds with models_info.json; returns the info."""
-    info = {}
+    """models/ and models_eval/ of point clouds with models_info.json and GDRNPP's
+    fps_points.pkl; returns the info."""
+    info, points = {}, {}
     for o, obj in objects.items():
-        pts = write_point_cloud(root / "models" / f"{obj_unit(o)}.ply", obj)
-        info[o] = {**io.models_info_from_points(pts), **symmetries.get(o, {})}
+        points[o] = write_point_cloud(root / "models" / f"{obj_unit(o)}.ply", obj)
+        info[o] = {**io.models_info_from_points(points[o]), **symmetries.get(o, {})}
     io.save_json(root / "models" / "models_info.json", info)
-    link_tree(root / "models", root / "models_eval")
+    portable_pickle.dump(root / "models" / "fps_points.pkl", fps_points(points))
+    copy_tree(root / "models", root / "models_eval")
     return info
 
 

@@ -4,7 +4,9 @@ can be another object's test image. Scope `free` copies only the views no export
 out; scope `all` copies every view, and `eval --model` then scores none of the images the
 network trained on, for any object (the model file lists them). Masks are the dataset's; the
 XYZ maps come from the object Gaussian rendered alone at the annotated pose (CAD-free), inside
-the real full mask."""
+the real full mask. Images are written as JPEG (GDRNPP's loaders read `rgb/{im:06d}.jpg`; a JPEG
+source is copied as is), and depth, where the source has it, is re-encoded at the export's one
+depth scale."""
 
 from __future__ import annotations
 
@@ -55,15 +57,38 @@ def own_xyz(obj: ObjectGaussian, R: np.ndarray, t: np.ndarray, K: np.ndarray, w:
     return backproject(d, mask & (out["inst_alpha"][..., 0] > MASK_ALPHA) & (d > 0), K, R, t)
 
 
+def copy_rgb_jpg(src: Path, dst_dir: Path, im: int, quality: int = 95) -> np.ndarray:
+    """rgb/{im:06d}.jpg under dst_dir from an image file (copied when it is a JPEG already,
+    else encoded at `quality`); returns the image (H,W,3 uint8)."""
+    img = io.read_image(src)
+    dst = Path(dst_dir) / "rgb" / f"{im:06d}.jpg"
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if src.suffix.lower() in (".jpg", ".jpeg"):
+        shutil.copy2(src, dst)
+    else:
+        io.write_image(dst, img if img.ndim == 3 else np.repeat(img[..., None], 3, 2), quality)
+    return img
+
+
+def copy_depth(src: Path, src_scale: float, dst: Path, dst_scale: float) -> None:
+    """A 16-bit depth PNG (value * src_scale = mm) re-encoded so that value * dst_scale = mm
+    (clipped at 65535: beyond 6.5 m at 0.1 mm steps)."""
+    d = io.read_image(src).astype(np.float64) * src_scale
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    io.write_image(dst, np.clip(np.round(d / dst_scale), 0, 65535).astype(np.uint16))
+
+
 def write_real_split(root: Path, docs: list[dict], objects: dict[int, ObjectGaussian],
-                     scope: str = "free", split: str = "train_real") -> dict:
-    """Copy the kept real views with the exported objects' annotations; returns counts."""
+                     scope: str = "free", split: str = "train_real", depth_scale: float = 1.0,
+                     xyz_layout: str = "bop") -> dict:
+    """Copy the kept real views (JPEG, and depth at `depth_scale` where the source has it)
+    with the exported objects' annotations; returns counts."""
     keep, dropped = real_images(docs, scope)
     by_scene: dict[int, list[int]] = {}
     for (sc, im), _ in sorted(keep.items()):
         by_scene.setdefault(sc, []).append(im)
-    n_img = n_inst = 0
-    out_ds = io.BopDataset(root, must_exist=False)
+    n_img = n_inst = n_depth = 0
+    out_ds = io.BopDataset(root, must_exist=False, xyz_layout=xyz_layout)
     for sc, ims in by_scene.items():
         ds = io.BopDataset(keep[(sc, ims[0])])
         src_split = docs[0]["split"]
@@ -73,14 +98,15 @@ def write_real_split(root: Path, docs: list[dict], objects: dict[int, ObjectGaus
         info = io.load_scene_gt_info(sd_src / "scene_gt_info.json")
         out_gt, out_cam, out_info = {}, {}, {}
         for im in ims:
-            rgb = ds.rgb_path(src_split, sc, im)
-            (sd / "rgb").mkdir(parents=True, exist_ok=True)
-            shutil.copy2(rgb, sd / "rgb" / rgb.name)
-            img = io.read_image(rgb)
+            img = copy_rgb_jpg(ds.rgb_path(src_split, sc, im), sd, im)
+            dsrc = ds.depth_path(src_split, sc, im)
+            if dsrc.is_file():
+                copy_depth(dsrc, cams[im]["depth_scale"], io.depth_file(sd, im), depth_scale)
+                n_depth += 1
             h, w = img.shape[:2]
             K = cams[im]["cam_K"]
             out_gt[im], out_info[im] = [], []
-            out_cam[im] = {"cam_K": K, "depth_scale": cams[im]["depth_scale"]}
+            out_cam[im] = {"cam_K": K, "depth_scale": depth_scale}
             for src_k, g in enumerate(gt[im]):
                 if g["obj_id"] not in objects:
                     continue
@@ -102,5 +128,5 @@ def write_real_split(root: Path, docs: list[dict], objects: dict[int, ObjectGaus
         io.save_scene_gt(sd / "scene_gt.json", out_gt)
         io.save_scene_camera(sd / "scene_camera.json", out_cam)
         io.save_scene_gt_info(sd / "scene_gt_info.json", out_info)
-    return {"scope": scope, "images": n_img, "instances": n_inst,
+    return {"scope": scope, "images": n_img, "instances": n_inst, "depth_images": n_depth,
             "dropped_heldout_elsewhere": dropped}

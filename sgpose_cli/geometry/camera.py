@@ -109,3 +109,11 @@ def bbox_from_mask(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> list[i
     EMPTY_BOX when empty."""
     box = xyxy_to_xywh(mask_box_xyxy(mask))
     return box if box[0] < 0 else [box[0] + offset[0], box[1] + offset[1], box[2], box[3]]
+
+
+def coco_bbox_from_mask(mask: np.ndarray) -> list[int]:
+    """COCO [x, y, w, h] with w = max - min + 1 (pixel count across; bop_toolkit
+    `pycoco_utils.bbox_from_binary_mask`, which `calc_gt_coco.py` uses), EMPTY_BOX when empty.
+    BOP's own boxes (`bbox_from_mask`) are one pixel narrower."""
+    box = bbox_from_mask(mask)
+    return box if box[0] < 0 else [box[0], box[1], box[2] + 1, box[3] + 1]

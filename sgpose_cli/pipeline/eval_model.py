@@ -13,9 +13,10 @@ import numpy as np
 from sgpose_cli.bop import io
 from sgpose_cli.bop.detections import load_detections
 from sgpose_cli.bop.results import format_results
-from sgpose_cli.errors import InvalidInputError
-from sgpose_cli.geometry.camera import box_iou_xywh
-from sgpose_cli.pipeline.common import StepContext, StepRun
+from sgpose_cli.bop.dataset import dataset_obj_names
+from sgpose_cli.errors import InvalidInputError, UsageError
+from sgpose_cli.geometry.camera import box_iou_xywh, clip_xywh
+from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
 from sgpose_cli.pose.overlays import PoseOverlay, box_corners, overlay_sheet
 from sgpose_cli.refine.pose import Refiner
 from sgpose_cli.steps.atomic import atomic_write_text
@@ -92,7 +93,10 @@ def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets
         res.targets.append({"scene_id": scene.scene_id, "im_id": im, "obj_id": o,
                             "inst_count": n_inst})
         for box, s_box in _boxes(scene, im, insts, o, dets, n_inst):
-            e = estimate(model, img_f, K, o, np.asarray(box, float), solver)
+            box = clip_xywh(box, img.shape[1], img.shape[0])
+            if box[2] < 0 or box[3] < 0:               # a detection outside the image
+                continue
+            e = estimate(model, img_f, K, o, box, solver)
             if refiner is not None:
                 refine_estimate(refiner, e, img_f, K, o, solver)
             res.rows.append({"scene_id": scene.scene_id, "im_id": im, "obj_id": o,
@@ -143,8 +147,8 @@ def _wanted(ds: io.BopDataset, targets: Path | None = None
 
 
 def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets, solver: str,
-                    refiner: Refiner | None, targets: Path | None = None
-                    ) -> tuple[list, list, list, list, int, int]:
+                    refiner: Refiner | None, targets: Path | None = None,
+                    only: set[int] | None = None) -> tuple[list, list, list, list, int, int]:
     """(estimates, targets, seconds per instance, overlays, targets excluded as reconstruction
     views, targets excluded as real training images) of every image of the split."""
     from sgpose_cli.bop.dataset import load_scene
@@ -157,7 +161,7 @@ def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets
         for im, insts in sorted(scene.gt.items()):
             want = {g["obj_id"] for g in insts} if wanted is None else \
                 wanted.get((sc, im), set())
-            want = {o for o in want if o in model.classes}
+            want = {o for o in want if o in model.classes and (only is None or o in only)}
             if (sc, im) in model.real_images:        # trained on: scored for no object
                 trained += len(want)
                 continue
@@ -178,10 +182,12 @@ def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets
 def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str = "test",
                    oracle_boxes: bool = False, detections: Path | None = None,
                    solver: str = "patch-pnp", out: Path | None = None, refine: bool = False,
-                   targets_path: Path | None = None) -> StepRun:
+                   targets_path: Path | None = None, objs: list[str] | None = None
+                   ) -> StepRun:
     """Estimate (and refine, on the workspace's object Gaussians) and score; outputs: the
     eval document with this step's extras (`doc`) and the dataset's object labels
-    (`labels`); targets_path: a targets file instead of the dataset's."""
+    (`labels`); targets_path: a targets file instead of the dataset's; objs: score only these
+    (each must be one of the model's classes: exit 2 otherwise)."""
     from sgpose_cli.pipeline.evaluate import run_eval
     from sgpose_cli.pose.infer import load_model
 
@@ -189,14 +195,31 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
     if not mp.is_file():
         raise InvalidInputError(mp, "no trained model (`sgpose train-pose` writes it)")
     if oracle_boxes == (detections is not None):
-        from sgpose_cli.errors import UsageError
         raise UsageError("give exactly one box source: --oracle-boxes or --detections FILE")
     model = load_model(mp)
-    refiner = make_refiner(ctx, model.classes) if refine else None
     ds = io.BopDataset(dataset)
+    if objs:
+        chosen = resolve_objs(objs, dataset_obj_names(ds))
+        lacking = [o for o in chosen if o not in model.classes]
+        if lacking:
+            raise UsageError(f"--obj {lacking[0]}: the model {mp} has no such class (its "
+                             f"classes: {model.classes})")
+    only = set(resolve_objs(objs, dataset_obj_names(ds))) if objs else set(model.classes)
+    refiner = make_refiner(ctx, sorted(only)) if refine else None
     dets = load_detections(detections) if detections is not None else None
+    if dets:
+        ids = {d["obj_id"] for ds_ in dets.values() for d in ds_}
+        if not ids & only:
+            raise InvalidInputError(detections, f"no detection of the objects scored "
+                                                f"{sorted(only)}: its obj_ids are {sorted(ids)}")
+        if ids - set(model.classes):
+            ctx.log(f"eval: ignoring the detections of obj_ids {sorted(ids - set(model.classes))}"
+                    f" in {detections}: the model has no such class")
     ests, targets, times, overlays, skipped, trained = _estimate_split(
-        ctx, ds, split, model, dets, solver, refiner, targets_path)
+        ctx, ds, split, model, dets, solver, refiner, targets_path, only)
+    if not ests:           # nothing to score: write no header-only CSV or targets file
+        raise InvalidInputError(detections or dataset, f"no instance of {sorted(only)} to "
+                                                       f"estimate in split {split}")
     # BOP's METHOD_DATASET-SPLIT name; the solver is part of the method (both can be kept)
     name = f"sgpose-{Path(model_dir).name}-{solver}{'-refined' if refine else ''}_" \
            f"{ds.root.name}-{split}"

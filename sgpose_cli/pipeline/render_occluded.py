@@ -13,7 +13,8 @@ import numpy as np
 
 from sgpose_cli import backgrounds as bgs
 from sgpose_cli.bop import io
-from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.bop.names import check_plain_name
+from sgpose_cli.errors import InvalidInputError, UsageError
 from sgpose_cli.generate import layout
 from sgpose_cli.generate.compose import render_frame
 from sgpose_cli.generate.config import GenerateConfig
@@ -47,7 +48,7 @@ class SceneSource:
         self.cfg, self.objects, self.bg_files = cfg, objects, bg_files
         if cfg.layout == "split":
             if poses is None:
-                raise InvalidInputError(None, "--layout split needs --poses DIR/train_pbr")
+                raise UsageError("--layout split needs --poses DIR/train_pbr")
             self.scenes = layout.split_scenes(poses, set(objects))[:cfg.n]
             self.n = len(self.scenes)
             return
@@ -147,20 +148,25 @@ def run_render_occluded(ctx: StepContext, objs: list[str], cli_values: dict,
     """Render the synthetic split of the reconstructed objects (config: CLI > env > toml)."""
     ws = ctx.workspace
     cfg = resolve_checked("render-occluded", GenerateConfig(), cli_values, ws, ctx.log)
+    check_plain_name(cfg.split, "--split")
     ids = object_ids(ws, objs)
     objects = {o: load_object(ws, o) for o in ids}
     bg_files = bgs.list_images(backgrounds) if backgrounds is not None else None
     source = SceneSource(ws, cfg, objects, poses, bg_files)
     inputs = [o.path for o in objects.values()] + [views_path(ws, o) for o in ids
                                                    if views_path(ws, o).is_file()]
-    params = {**dataclasses.asdict(cfg), "objects": ids, "poses": as_path(poses),
-              "backgrounds": as_path(backgrounds), "n_images": source.n}
+    # a chunk's images depend on their indices alone, not on how many images follow: the
+    # chunk's own count stands in for n, so changing --n re-renders only the chunks it changes
+    params = {**{k: v for k, v in dataclasses.asdict(cfg).items() if k != "n"}, "objects": ids,
+              "poses": as_path(poses), "backgrounds": as_path(backgrounds)}
 
     out = io.BopDataset(ws, must_exist=False)
 
     def unit(chunk: int) -> Unit:
         d = out.scene_dir(cfg.split, chunk)
-        return Unit(f"{cfg.split}-{chunk:06d}", {**params, "chunk": chunk}, inputs,
+        count = min(cfg.chunk_size, source.n - chunk * cfg.chunk_size)
+        return Unit(f"{cfg.split}-{chunk:06d}", {**params, "chunk": chunk, "chunk_images": count},
+                    inputs,
                     [d / "scene_gt.json", d / "scene_gt_info.json",
                      out.xyz_crop_dir(cfg.split, chunk)],
                     run=lambda: render_chunk(ws, source, chunk, ctx),

@@ -55,11 +55,29 @@ def curve_png(path: Path, log: list[dict], val: list[dict]) -> None:
     save_figure(fig, path)
 
 
+def _size_threads(ctx: StepContext, want: int) -> int:
+    """Run torch on at most the cores other processes leave free (1-minute load average):
+    oversubscribed, a 2-thread run went from 0.1 to 3 s per iteration. Warns when it cuts;
+    the config (and so resuming) is unchanged."""
+    import os
+
+    import torch
+    cores = os.cpu_count() or 1
+    busy = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    free = max(1, int(cores - round(busy)))
+    use = min(want, free)
+    if use < want:
+        ctx.log(f"train-pose: warning: {cores} cores with load {busy:.1f}: running on {use} "
+                f"thread(s) instead of {want} (oversubscribed threads run many times slower)")
+    torch.set_num_threads(use)
+    return use
+
+
 def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values: dict,
                    preset: str = "lite") -> StepRun:
     """Train the pose network on an exported dataset (config: CLI > env > toml > preset)."""
     from sgpose_cli.pose.infer import save_model
-    from sgpose_cli.pose.train import PoseTraining
+    from sgpose_cli.pose.train import PoseTraining, ckpt_file
 
     ws, root = ctx.workspace, Path(dataset)
     cfg: PoseConfig = resolve_checked("train-pose", pose_preset(preset), cli_values, ws,
@@ -70,7 +88,10 @@ def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values:
     out = ws / "pose" / root.name
 
     def run() -> dict:
+        if ctx.force:      # a forced run starts over, also past a broken checkpoint
+            ckpt_file(out).unlink(missing_ok=True)
         tr = PoseTraining(root, out, cfg, classes)
+        _size_threads(ctx, cfg.threads)
         if tr.set_aside:
             ctx.log(f"train-pose {root.name}: the checkpoint was of another config; kept as "
                     f"{tr.set_aside}, training from iteration 0")

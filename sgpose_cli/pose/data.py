@@ -20,6 +20,7 @@ from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.geometry import roi as groi
 from sgpose_cli.geometry.camera import clip_xywh
+from sgpose_cli.geometry.sampling import farthest_points
 from sgpose_cli.geometry.symmetry import TRAIN_SYM_DISC_STEP, symmetry_rotations
 from sgpose_cli.pose import geometry as pg
 from sgpose_cli.splat.point_cloud import read_point_cloud
@@ -82,7 +83,7 @@ def load_models(root: Path, obj_ids: list[int], regions: int, n_points: int = 10
         size = np.array([e["size_x"], e["size_y"], e["size_z"]]) / 1000.0
         sample = pts[rng.choice(len(pts), n_points, replace=len(pts) < n_points)]
         out[o] = ObjectModel(o, sample, lo, np.maximum(size, 1e-6), e["diameter"] / 1000.0,
-                             pg.farthest_points(pts, regions),
+                             farthest_points(pts, regions),
                              symmetry_rotations(e, TRAIN_SYM_DISC_STEP))
     return out
 

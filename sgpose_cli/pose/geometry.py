@@ -97,19 +97,6 @@ def roi_box(bbox_xywh: np.ndarray, im_wh: tuple[int, int], rng: np.random.Genera
     return c, float(min(s * pad, max(im_wh)))
 
 
-def farthest_points(points: np.ndarray, n: int, init_center: bool = True) -> np.ndarray:
-    """(n,3) farthest-point samples of points (M,3), started from the centroid as GDRNPP's
-    `fps64_and_center` does (the centroid itself is not returned)."""
-    pts = np.asarray(points, float)
-    d = np.linalg.norm(pts - (pts.mean(0) if init_center else pts[0]), axis=1)
-    out = []
-    for _ in range(n):
-        i = int(np.argmax(d))
-        out.append(pts[i])
-        d = np.minimum(d, np.linalg.norm(pts - pts[i], axis=1))
-    return np.array(out)
-
-
 def pnp_ransac(xyz: np.ndarray, uv: np.ndarray, K: np.ndarray, reproj_px: float = 3.0,
                iterations: int = 100, seed: int = 0) -> tuple[np.ndarray, np.ndarray, int]:
     """(R, t in the units of xyz, inliers) from 2D-3D correspondences: EPnP in RANSAC, then a

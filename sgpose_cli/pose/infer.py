@@ -17,7 +17,11 @@ from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import coord2d
 from sgpose_cli.pose.net import GDRNet
 from sgpose_cli.pose.train import net_shape
-from sgpose_cli.steps.atomic import atomic_write_bytes
+from sgpose_cli import torch_files
+from sgpose_cli.errors import InvalidInputError
+
+MODEL_FORMAT = "sgpose-pose-model"   # model.pt's "format" key
+MODEL_VERSION = 1                    # its "version": what load_model reads
 
 
 @dataclass
@@ -38,30 +42,39 @@ def model_fields(cfg: PoseConfig, classes: list[int], models: dict,
     """What a model file holds besides the weights: config, classes, boxes (m), real training
     images (scene, im_id)."""
     import dataclasses
-    return {"cfg": dataclasses.asdict(cfg), "classes": classes,
-            "lo": {o: m.lo for o, m in models.items()},
-            "size": {o: m.size for o, m in models.items()},
-            "real_images": sorted(real_images)}
+    return {"cfg": dataclasses.asdict(cfg), "classes": [int(c) for c in classes],
+            "lo": {int(o): np.asarray(m.lo) for o, m in models.items()},
+            "size": {int(o): np.asarray(m.size) for o, m in models.items()},
+            "real_images": [[int(sc), int(im)] for sc, im in sorted(real_images)]}
 
 
 def save_model(path: Path, net: GDRNet, cfg: PoseConfig, classes: list[int], models: dict,
                real_images: set[tuple[int, int]] = frozenset()) -> None:
-    """Write the final model file (weights and model_fields)."""
-    import io
-    buf = io.BytesIO()
-    torch.save({"net": net.state_dict(), **model_fields(cfg, classes, models, real_images)},
-               buf)
-    atomic_write_bytes(path, buf.getvalue())
+    """Write the final model file: MODEL_FORMAT, MODEL_VERSION, the weights and model_fields,
+    as plain data that `torch.load(path)` opens (docs/formats.md)."""
+    torch_files.save(path, {"format": MODEL_FORMAT, "version": MODEL_VERSION,
+                            "net": net.state_dict(),
+                            **model_fields(cfg, classes, models, real_images)})
 
 
 def load_model(path: Path) -> PoseModel:
-    """Read a model file written by save_model."""
-    st = torch.load(path, weights_only=False)
-    cfg = PoseConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in st["cfg"].items()})
-    net = GDRNet(net_shape(cfg, len(st["classes"])))
-    net.load_state_dict(st["net"])
+    """Read a model file written by save_model (exit 3 naming the file for any other)."""
+    st = torch_files.load(path, "pose model file")
+    if st.get("format") != MODEL_FORMAT or st.get("version") != MODEL_VERSION:
+        raise InvalidInputError(path, f"not a {MODEL_FORMAT} version {MODEL_VERSION} file "
+                                      f"(format {st.get('format')!r}, version "
+                                      f"{st.get('version')!r}): retrain with this sgpose")
+    try:
+        cfg = PoseConfig(**{k: tuple(v) if isinstance(v, list) else v
+                            for k, v in st["cfg"].items()})
+        net = GDRNet(net_shape(cfg, len(st["classes"])))
+        net.load_state_dict(st["net"])
+        lo = {int(o): v.numpy() for o, v in st["lo"].items()}
+        size = {int(o): v.numpy() for o, v in st["size"].items()}
+    except (KeyError, TypeError, RuntimeError, AttributeError) as e:
+        raise InvalidInputError(path, f"inconsistent model file ({str(e)[:200]})") from None
     net.eval()
-    return PoseModel(net, cfg, st["classes"], st["lo"], st["size"],
+    return PoseModel(net, cfg, [int(c) for c in st["classes"]], lo, size,
                      frozenset((int(sc), int(im)) for sc, im in st.get("real_images", [])))
 
 

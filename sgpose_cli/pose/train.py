@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io as _io
 import json
 import math
 import time
@@ -18,13 +17,14 @@ from typing import Callable
 import numpy as np
 import torch
 
+from sgpose_cli import torch_files
+from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import RoiBatch, RoiDataset, index_instances, load_models
 from sgpose_cli.pose.losses import gdrn_losses, predicted_pose
 from sgpose_cli.pose.net import GDRNet, NetShape
-from sgpose_cli.steps.atomic import atomic_write_bytes
 
 
 def lr_factor(it: int, cfg: PoseConfig) -> float:
@@ -62,14 +62,19 @@ def split_val(instances: list, cfg: PoseConfig) -> tuple[list, list]:
     return [instances[i] for i in order[n_val:]], [instances[i] for i in order[:n_val]]
 
 
+def ckpt_file(out_dir: Path) -> Path:
+    """The checkpoint a training run in out_dir resumes from."""
+    return Path(out_dir) / "ckpt" / "last.pt"
+
+
 class PoseTraining:
     """The state of one training run: data, network, optimiser, iteration and log."""
 
     def __init__(self, root: Path, out_dir: Path, cfg: PoseConfig, classes: list[int]):
         self.root, self.out, self.cfg, self.classes = Path(root), Path(out_dir), cfg, classes
         torch.set_num_threads(cfg.threads)
-        if not (self.root / "xyz_crop" / "train_pbr").is_dir():
-            raise InvalidInputError(self.root / "xyz_crop" / "train_pbr",
+        if not io.BopDataset(self.root).xyz_root("train_pbr").is_dir():
+            raise InvalidInputError(io.BopDataset(self.root).xyz_root("train_pbr"),
                                     "missing: no XYZ crops (`sgpose export-bop` writes them)")
         self.models = load_models(self.root, classes, cfg.regions, seed=cfg.seed)
         syn = index_instances(self.root, ["train_pbr"], classes)
@@ -87,7 +92,7 @@ class PoseTraining:
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
                                      weight_decay=cfg.weight_decay)
         self.it, self.elapsed, self.log, self.val_log = 0, 0.0, [], []
-        self.ckpt = self.out / "ckpt" / "last.pt"
+        self.ckpt = ckpt_file(self.out)
         self.set_aside: Path | None = None
         self.resumed_at = self._resume()
         self.points = {o: torch.as_tensor(m.points, dtype=torch.float32)
@@ -101,7 +106,7 @@ class PoseTraining:
         fresh run's first save does not overwrite it."""
         if not self.ckpt.is_file():
             return 0
-        st = torch.load(self.ckpt, weights_only=False)
+        st = torch_files.load(self.ckpt, "train-pose checkpoint")
         if st.get("hash") != config_hash(self.cfg, self.classes):
             self.set_aside = self.ckpt.with_name(f"last-{st.get('hash') or 'unknown'}.pt")
             self.ckpt.replace(self.set_aside)
@@ -114,12 +119,10 @@ class PoseTraining:
 
     def save(self) -> None:
         """Checkpoint the run atomically."""
-        buf = _io.BytesIO()
-        torch.save({"it": self.it, "elapsed": self.elapsed, "log": self.log,
-                    "val": self.val_log, "net": self.net.state_dict(),
-                    "opt": self.opt.state_dict(), "hash": config_hash(self.cfg, self.classes)},
-                   buf)
-        atomic_write_bytes(self.ckpt, buf.getvalue())
+        torch_files.save(self.ckpt, {"it": self.it, "elapsed": self.elapsed, "log": self.log,
+                                     "val": self.val_log, "net": self.net.state_dict(),
+                                     "opt": self.opt.state_dict(),
+                                     "hash": config_hash(self.cfg, self.classes)})
 
     def _draw(self, it: int) -> tuple[RoiDataset, list[int], np.random.Generator]:
         rng = np.random.default_rng([self.cfg.seed, it])

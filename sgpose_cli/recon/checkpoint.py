@@ -2,22 +2,20 @@
 
 A checkpoint holds the iteration, the model and optimiser state, the log, the events and the
 synthetic views, tagged with the config's hash: a checkpoint of another config is not resumed.
+The file is plain data (`torch_files`): it opens with weights_only and runs no code.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import json
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from sgpose_cli import torch_files
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
-from sgpose_cli.steps.atomic import atomic_write_bytes
 
 CKPT_NAME = "last.pt"
 
@@ -38,9 +36,7 @@ def save(path: Path, cfg: ReconConfig, it: int, elapsed: float, model_state: dic
     """Write a checkpoint atomically."""
     st = {"it": it, "elapsed": elapsed, "cfg": config_hash(cfg), "model": model_state,
           "log": log, "events": events, "warp": [dataclasses.asdict(v) for v in warp_views]}
-    buf = io.BytesIO()
-    torch.save(st, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    torch_files.save(path, st)
 
 
 def load(path: Path | None, cfg: ReconConfig) -> dict[str, Any] | None:
@@ -48,10 +44,11 @@ def load(path: Path | None, cfg: ReconConfig) -> dict[str, Any] | None:
     its 'warp' entry holds View objects again."""
     if path is None or not Path(path).is_file():
         return None
-    st = torch.load(path, weights_only=False)
+    st = torch_files.load(path, "reconstruction checkpoint")
     if st.get("cfg") != config_hash(cfg):
         return None
-    st["warp"] = [View(**d) for d in st["warp"]]
+    st["warp"] = [View(**torch_files.to_numpy(d)) for d in st["warp"]]
+    st["log"], st["events"] = torch_files.to_numpy(st["log"]), torch_files.to_numpy(st["events"])
     return st
 
 

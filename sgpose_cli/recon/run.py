@@ -16,6 +16,7 @@ from sgpose_cli.recon.data import View, load_view
 from sgpose_cli.recon.model import Surfels
 from sgpose_cli.recon.report import heldout_scores, train_curve, views_sheet
 from sgpose_cli.recon.trainer import Trainer
+from sgpose_cli.recon.turntable import write_turntable
 from sgpose_cli.splat.ply import write_splat_ply
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.steps.config import to_toml
@@ -60,7 +61,7 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig,
                 ply_sh_degree: int | None = 3) -> ReconResult:
     """Train one object from a views document; write the splat PLYs (mm; SH zero-padded to
     ply_sh_degree, None = the trained bands only), metrics.json, config.toml,
-    train_curve.png and views.png into out_dir."""
+    train_curve.png, views.png and turntable.gif into out_dir."""
     root = Path(doc["dataset"])
     views = _load_views(root, doc["selected"], cfg)
     t0 = time.time()
@@ -86,4 +87,6 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig,
     write_metrics(out_dir, metrics)
     train_curve(tr.log, tr.events, out_dir / "train_curve.png")
     views_sheet(tr.model, tr.degree(), views, out_dir / "views.png")
+    write_turntable(tr.model.to_splat("m"), [(v.R, v.t) for v in views],
+                    out_dir / "turntable.gif")
     return ReconResult(metrics, tr.model, views, tr.degree(), out_dir)

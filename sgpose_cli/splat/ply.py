@@ -187,7 +187,15 @@ def _units(path: Path, means: np.ndarray, comment: dict, units: str | None) -> t
 
 
 def read_splat_ply(path: str | Path, units: str | None = None) -> SplatModel:
-    """Read a 3DGS or 2DGS splat PLY (binary little-endian; see the module docstring)."""
+    """Read a 3DGS or 2DGS splat PLY (binary little-endian; see the module docstring).
+    Non-finite values are kept (the model's own checks name the file); numpy's warnings on
+    them are not printed."""
+    with np.errstate(all="ignore"):
+        return _read_splat_ply(Path(path), units)
+
+
+def _read_splat_ply(path: Path, units: str | None) -> SplatModel:
+    """read_splat_ply's body."""
     path = Path(path)
     if not path.is_file():
         raise InvalidInputError(path, "splat file is missing")

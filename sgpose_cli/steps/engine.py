@@ -2,7 +2,10 @@
 
 A step (`masks`, `select-views`, ...) runs per unit (an object, a scene, a chunk). A unit is up to
 date when its marker `<ws>/.sgpose/steps/<step>/<unit>.done.json` exists, its `params_hash`
-matches and every input fingerprint (size + mtime_ns, or sha256) and every output still exists.
+matches, every input fingerprint (size + mtime_ns, or sha256) is unchanged, and every output
+still exists with the fingerprint it had when the marker was written (an output truncated or
+rewritten behind the engine's back makes the unit stale). Paths inside the workspace are stored
+relative to it, so a workspace moved (or copied keeping mtimes, `cp -a`) stays up to date.
 Markers are written only after the unit's outputs are complete and pass the unit's own check,
 so an interrupted or broken unit has none and runs again (the pattern of make's targets and
 DVC's stage locks). While a unit runs, its process holds an advisory lock
@@ -101,9 +104,16 @@ class StepEngine:
         return self.marker_dir / f"{unit}.done.json"
 
     def _inputs(self, unit: Unit) -> dict[str, str]:
-        # resolved, so `ws/example` and its absolute spelling fingerprint alike
-        return {str(p.resolve()): fingerprint(p, self.checksum) for p in unit.inputs
+        # workspace-relative (resolved first, so `ws/example` and its absolute spelling agree)
+        return {_rel(p, self.workspace): fingerprint(p, self.checksum) for p in unit.inputs
                 if p.exists()}
+
+    def _params(self, unit: Unit) -> dict[str, Any]:
+        # absolute paths inside the workspace (steps resolve them) as $WS/<relative path>
+        return workspace_relative(unit.params, self.workspace)
+
+    def _outputs(self, unit: Unit) -> dict[str, str]:
+        return output_fingerprints(unit.outputs, self.workspace)
 
     @contextlib.contextmanager
     def lock(self, unit: str) -> Iterator[None]:
@@ -137,7 +147,7 @@ class StepEngine:
         marker = read_marker(mp)
         if marker is None:
             return "stale", "unreadable done-marker"
-        if marker.get("params_hash") != params_hash(unit.params):
+        if marker.get("params_hash") != params_hash(self._params(unit)):
             return "stale", "parameters changed"
         missing = [str(p) for p in unit.inputs if not p.exists()]
         if missing:
@@ -147,6 +157,12 @@ class StepEngine:
         for p in unit.outputs:
             if not p.exists():
                 return "stale", f"output missing: {p}"
+        recorded = marker.get("output_fingerprints")
+        if recorded is not None:
+            now = self._outputs(unit)
+            changed = [k for k, v in recorded.items() if now.get(k) != v]
+            if changed:
+                return "stale", f"output changed since its marker: {changed[0]}"
         return "done", ""
 
     def run(self, units: list[Unit], on_unit: Callable[[UnitResult], None] | None = None
@@ -197,9 +213,10 @@ class StepEngine:
     def _write_marker(self, unit: Unit, started: str, info: dict[str, Any]) -> None:
         marker = {
             "step": self.step, "unit": unit.name, "sgpose_version": __version__,
-            "params_hash": params_hash(unit.params), "params": unit.params,
+            "params_hash": params_hash(self._params(unit)), "params": self._params(unit),
             "inputs": self._inputs(unit),
             "outputs": [_rel(p, self.workspace) for p in unit.outputs],
+            "output_fingerprints": self._outputs(unit),
             "started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "seed": unit.seed, "info": info,
         }
@@ -207,12 +224,52 @@ class StepEngine:
                           json.dumps(marker, indent=1, sort_keys=True, default=str))
 
 
+def workspace_relative(value: Any, workspace: Path) -> Any:
+    """value with every string that is an absolute path inside the workspace written as
+    `$WS/<path relative to it>` (recursive through dicts and lists)."""
+    root = str(Path(workspace).resolve())
+    if isinstance(value, str):
+        if value == root or value.startswith(root + os.sep):
+            return "$WS" + value[len(root):]
+        return value
+    if isinstance(value, dict):
+        return {k: workspace_relative(v, workspace) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [workspace_relative(v, workspace) for v in value]
+    return value
+
+
+def output_fingerprints(outputs: list[Path], workspace: Path) -> dict[str, str]:
+    """{workspace-relative path: size:mtime_ns} of the output files that exist (folders are
+    only checked for existence)."""
+    return {_rel(p, workspace): fingerprint(p) for p in outputs if Path(p).is_file()}
+
+
+def marker_state(marker: dict[str, Any], workspace: Path) -> str:
+    """'done', or why a marker's unit is stale judged by its recorded outputs alone (what
+    `sgpose status` can tell without the step's inputs): 'output missing: P' or
+    'output changed: P'."""
+    ws = Path(workspace)
+    for rel in marker.get("outputs", []):
+        p = Path(rel) if Path(rel).is_absolute() else ws / rel
+        if not p.exists():
+            return f"output missing: {rel}"
+    recorded = marker.get("output_fingerprints") or {}
+    for rel, fp in recorded.items():
+        p = Path(rel) if Path(rel).is_absolute() else ws / rel
+        if not p.is_file() or fingerprint(p) != fp:
+            return f"output changed: {rel}"
+    return "done"
+
+
 def _rel(p: Path, root: Path) -> str:
-    """Workspace-relative path when possible (paths in JSON are workspace-relative)."""
+    """Workspace-relative path when inside it, else the resolved absolute path (so every
+    spelling of one file gives one string)."""
+    full = Path(p).resolve()
     try:
-        return str(Path(p).resolve().relative_to(root.resolve()))
+        return str(full.relative_to(Path(root).resolve()))
     except ValueError:
-        return str(p)
+        return str(full)
 
 
 def read_marker(path: Path) -> dict[str, Any] | None:
