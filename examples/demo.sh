@@ -85,7 +85,7 @@ echo
 echo "outputs:"
 echo "  dataset          $DS"
 echo "  views            $WS/views/obj_00000{1,2}/views.json (+ views.png)"
-echo "  object Gaussian  $WS/splats/obj_000001/{point_cloud.ply,metrics.json,train_curve.png,views.png,depth_error.png}"
+echo "  object Gaussian  $WS/splats/obj_000001/{point_cloud.ply,metrics.json,train_curve.png,views.png,turntable.gif,depth_error.png}"
 echo "  render-view      $WS/render_view.{npz,png}"
 echo "  training split   $WS/train_pbr/ (+ $WS/xyz_crop/train_pbr/, $WS/generate_eval/train_pbr.json)"
 echo "  BOP export       $WS/bop/example/{train_pbr,train_real,models,models_eval,gdrnpp} (GDRNPP layout: train_pbr/xyz_crop/)"

@@ -278,8 +278,7 @@ def test_train_threads_are_sized_to_the_free_cores(monkeypatch):
     logs = []
     ctx = types.SimpleNamespace(log=logs.append)
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    monkeypatch.setattr(os, "getloadavg", lambda: (1.2, 1.0, 1.0))
-    assert train_pose._size_threads(ctx, 2) == 1 and "load 1.2" in logs[0]
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.1, 0.0, 0.0))
-    assert train_pose._size_threads(ctx, 2) == 2 and len(logs) == 1
+    assert train_pose._size_threads(ctx, 2, busy=1.2) == 1 and "1.2 of 2 cores" in logs[0]
+    assert train_pose._size_threads(ctx, 2, busy=0.1) == 2 and len(logs) == 1
+    assert 0.0 <= train_pose.busy_cores(0.05) <= 2.5
     torch.set_num_threads(2)

@@ -117,11 +117,15 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
                 gdrn.setdefault(f"{int(sd.name)}/{int(im)}", []).append(
                     {"obj_id": g["obj_id"], "bbox_est": e["bbox_visib"], "score": 1.0})
     oracle = _poses(doc["results"])
-    for k, dets in enumerate((coco, gdrn)):
-        f = tmp_path / f"dets{k}.json"
+
+    def eval_dets(name: str, dets: list | dict):
+        f = tmp_path / f"{name}.json"
         f.write_text(json.dumps(dets))
-        r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
-                    "--detections", f, "--out", tmp_path / f"d{k}", "--json")
+        return f, run_cli("-w", ws, "eval", "--dataset", example_root, "--model",
+                          ws / "pose/example", "--detections", f, "--out", tmp_path / name,
+                          "--json")
+    for k, dets in enumerate((coco, gdrn)):
+        f, r = eval_dets(f"dets{k}", dets)
         assert r.code == 0, r.err
         assert r.json()["boxes"] == str(f) and _poses(r.json()["results"]) == oracle
     bad = tmp_path / "bad.json"
@@ -132,32 +136,20 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
     # negative sizes: exit 3 naming the entry; boxes beyond the image are clipped
     first = dict(coco[0])
     for k, box in enumerate(([10, 10, -5, 20], [700, 10, 50, 50])):
-        f = tmp_path / f"edge{k}.json"
-        f.write_text(json.dumps([{**first, "bbox": box}]))
-        r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
-                    "--detections", f, "--out", tmp_path / f"edge{k}", "--json")
+        f, r = eval_dets(f"edge{k}", [{**first, "bbox": box}])
         assert r.code == 3 and str(f) in r.err and "Traceback" not in r.err, r.err
         assert ("[0].bbox" in r.err) == (k == 0)          # the second: nothing left to estimate
     wide = [{**d, "bbox": [d["bbox"][0] - 1000, d["bbox"][1], d["bbox"][2] + 1000,
                            d["bbox"][3]]} for d in coco]      # from x = -1000 to x + w
     by_hand = [{**d, "bbox": [0, d["bbox"][1], d["bbox"][0] + d["bbox"][2], d["bbox"][3]]}
                for d in coco]                                  # the same cut at x = 0
-    got = []
-    for k, dets in enumerate((wide, by_hand)):
-        f = tmp_path / f"clip{k}.json"
-        f.write_text(json.dumps(dets))
-        r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
-                    "--detections", f, "--out", tmp_path / f"clip{k}", "--json")
-        assert r.code == 0, r.err
-        got.append(_poses(r.json()["results"]))
-    assert got[0] == got[1]
+    (_, r0), (_, r1) = eval_dets("clip0", wide), eval_dets("clip1", by_hand)
+    assert r0.code == r1.code == 0, r0.err + r1.err
+    assert _poses(r0.json()["results"]) == _poses(r1.json()["results"])
     # detections of an object the model lacks only: exit 3 naming the file, and no CSV left
     res_dir = ws / "results"
     before = set(res_dir.iterdir())
-    f = tmp_path / "other.json"
-    f.write_text(json.dumps([{**first, "category_id": 99}]))
-    r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
-                "--detections", f, "--out", tmp_path / "other", "--json")
+    f, r = eval_dets("other", [{**first, "category_id": 99}])
     assert r.code == 3 and str(f) in r.err and "99" in r.err
     assert set(res_dir.iterdir()) == before
 

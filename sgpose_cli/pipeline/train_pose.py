@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from pathlib import Path
 
 from sgpose_cli.bop import io
@@ -55,20 +56,41 @@ def curve_png(path: Path, log: list[dict], val: list[dict]) -> None:
     save_figure(fig, path)
 
 
-def _size_threads(ctx: StepContext, want: int) -> int:
-    """Run torch on at most the cores other processes leave free (1-minute load average):
-    oversubscribed, a 2-thread run went from 0.1 to 3 s per iteration. Warns when it cuts;
-    the config (and so resuming) is unchanged."""
+def busy_cores(window_s: float = 0.3) -> float:
+    """How many cores other processes keep busy now: the non-idle share of /proc/stat's CPU
+    time over window_s, while this process sleeps, times the core count (Linux); elsewhere the
+    1-minute load average, which lags (it still counts a step that just ended)."""
+    import os
+
+    def sample() -> tuple[int, int]:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        idle = v[3] + (v[4] if len(v) > 4 else 0)            # idle + iowait
+        return sum(v[:8]), idle
+    try:
+        t0, i0 = sample()
+        time.sleep(window_s)
+        t1, i1 = sample()
+    except (OSError, ValueError, IndexError):
+        return os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    return (os.cpu_count() or 1) * (1 - (i1 - i0) / max(1, t1 - t0))
+
+
+def _size_threads(ctx: StepContext, want: int, busy: float | None = None) -> int:
+    """Run torch on at most the cores other processes leave free: oversubscribed, a 2-thread
+    run went from 0.1 to 3 s per iteration. Warns when it cuts; the config (and so resuming)
+    is unchanged. busy: cores in use (default `busy_cores()`)."""
     import os
 
     import torch
     cores = os.cpu_count() or 1
-    busy = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    busy = busy_cores() if busy is None else busy
     free = max(1, int(cores - round(busy)))
     use = min(want, free)
     if use < want:
-        ctx.log(f"train-pose: warning: {cores} cores with load {busy:.1f}: running on {use} "
-                f"thread(s) instead of {want} (oversubscribed threads run many times slower)")
+        ctx.log(f"train-pose: warning: {busy:.1f} of {cores} cores busy with other work: "
+                f"running on {use} thread(s) instead of {want} (oversubscribed threads run "
+                f"many times slower)")
     torch.set_num_threads(use)
     return use
 
