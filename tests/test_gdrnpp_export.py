@@ -62,6 +62,14 @@ def test_pickles_load_under_numpy_1_and_2_module_names(example_export):
         assert pickle.loads(data).keys() == a.keys() == b.keys()
     crop = Numpy1Unpickler(files[0].read_bytes()).load()
     assert crop["xyz_crop"].dtype == np.float16 and crop["xyz_crop"].flags.writeable
+    # every kind of value a crop or fps file holds survives our own reader
+    from sgpose_cli.bop import portable_pickle
+    doc = {"a": np.arange(6, dtype=np.float16).reshape(2, 3), "n": np.int64(3),
+           "f": np.float32(0.5), "l": [1, 2.5, "s"], "t": (np.zeros((0, 3)), None, True)}
+    back = portable_pickle.loads(portable_pickle.dumps(doc))
+    assert np.array_equal(back["a"], doc["a"]) and back["a"].dtype == np.float16
+    assert back["n"] == 3 and type(back["n"]) is int and back["f"] == 0.5
+    assert back["l"] == doc["l"] and back["t"][0].shape == (0, 3) and back["t"][1:] == (None, True)
     # a numpy-2 pickle of the old writer names numpy._core: numpy 1 cannot open it
     old = pickle.dumps({"xyz_crop": np.zeros((2, 2, 3), np.float16)}, protocol=4)
     with pytest.raises(ModuleNotFoundError):
@@ -233,6 +241,13 @@ def test_symmetries_of_an_object_the_export_lacks_are_refused(run_cli, example_e
                                                                0, 0, 0, 1]]}}))
     res = run_cli("-w", ws, "export-bop", "--symmetries", sym)
     assert res.code == 3 and "7" in res.err and str(sym) in res.err
+    # a whole dataset's file: the others are named in a warning, the export's are used
+    doc = json.loads(sym.read_text())
+    sym.write_text(json.dumps({**doc, "1": doc["7"]}))
+    res = run_cli("-w", ws, "export-bop", "--symmetries", sym, "--name", "withsym")
+    assert res.code == 0 and "ignoring objects [7]" in res.err, res.err
+    info = io.load_models_info(ws / "bop/withsym/models/models_info.json")
+    assert "symmetries_discrete" in info[1] and "symmetries_discrete" not in info[2]
 
 
 def test_shrinking_n_keeps_the_complete_chunks(run_cli, recon_ws, tmp_path):

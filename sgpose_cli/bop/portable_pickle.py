@@ -37,15 +37,25 @@ class _PortablePickler(pickle.Pickler):
                 raise TypeError("object arrays are not portable")
             a = np.ascontiguousarray(obj)
             return np.ndarray, (a.shape, a.dtype.str, bytearray(a.tobytes()))
-        if isinstance(obj, np.generic):                  # numpy scalars as Python numbers
-            return type(obj.item()), (obj.item(),)
         return NotImplemented
 
 
+def _plain(obj: Any) -> Any:
+    """obj with numpy scalars as Python numbers (recursive through dicts, lists, tuples)."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {_plain(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_plain(v) for v in obj)
+    return obj
+
+
 def dumps(obj: Any) -> bytes:
-    """Pickle bytes of dicts, lists, numbers, strings and numpy arrays (portable arrays)."""
+    """Pickle bytes of dicts, lists, numbers, strings and numpy arrays (portable arrays;
+    numpy scalars become Python numbers)."""
     buf = io.BytesIO()
-    _PortablePickler(buf, protocol=PROTOCOL).dump(obj)
+    _PortablePickler(buf, protocol=PROTOCOL).dump(_plain(obj))
     return buf.getvalue()
 
 

@@ -4,6 +4,7 @@ written). The workspace's split is copied, never moved, and hard-linked only wit
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from sgpose_cli.bop import io
@@ -12,7 +13,7 @@ from sgpose_cli.bop.names import check_plain_name
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.generate import export
 from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
-from sgpose_cli.splat.object_gaussian import load_object
+from sgpose_cli.splat.object_gaussian import ObjectGaussian, load_object
 from sgpose_cli.steps.atomic import atomic_dir
 from sgpose_cli.steps.engine import Unit
 from sgpose_cli.views.views_file import load_views, views_path
@@ -29,44 +30,69 @@ def split_objects(split_dir: Path) -> list[int]:
     return sorted(ids)
 
 
-def _assemble(tmp: Path, out: Path, ws: Path, split: str, name: str, source: Path | None,
-              ids: list[int], objects: dict, syms: dict, docs: list[dict], include_real: bool,
-              real_scope: str, layout: str, link: bool) -> dict:
+@dataclass
+class ExportPlan:
+    """What one export writes: from the workspace `ws`'s rendered `split` and reconstructions
+    of `ids` (`objects`), the dataset `name` (views from `source`), with the user's
+    symmetries, the real views of `docs` when include_real, XYZ crops under `layout`."""
+
+    ws: Path
+    split: str
+    name: str
+    source: Path | None
+    ids: list[int]
+    objects: dict[int, ObjectGaussian]
+    symmetries: dict[int, dict]
+    docs: list[dict]
+    include_real: bool = False
+    real_scope: str = "free"
+    layout: str = "gdrnpp"
+    link: bool = False
+
+
+def _assemble(tmp: Path, out: Path, p: ExportPlan) -> dict:
     """Write the export's files under tmp (renamed to out afterwards) and check them."""
-    cam_src = source / "camera.json" if source else None
+    cam_src = p.source / "camera.json" if p.source else None
     cam = export.camera_json(io.load_json(cam_src) if cam_src and cam_src.is_file() else None,
-                             ws / split)
+                             p.ws / p.split)
     io.save_json(tmp / "camera.json", cam)
-    names = dataset_obj_names(io.BopDataset(source)) if source else {}
+    names = dataset_obj_names(io.BopDataset(p.source)) if p.source else {}
     io.save_json(tmp / "dataset_info.json", {
-        "name": name, "source": str(source) if source else None, "xyz_layout": layout,
-        "obj_names": {str(v): k for k, v in names.items() if v in ids},
+        "name": p.name, "source": str(p.source) if p.source else None, "xyz_layout": p.layout,
+        "obj_names": {str(v): k for k, v in names.items() if v in p.ids},
         "note": "models are sgpose reconstructions (point clouds), not CAD"})
-    n_files = export.copy_tree(ws / split, tmp / split, link)
-    export.copy_tree(ws / "xyz_crop" / split, io.xyz_root(tmp, split, layout), link)
-    n_coco = export.write_coco(tmp / split, name, ids)
-    info = export.write_models(tmp, objects, syms)
-    checks = {split: export.check_split(tmp, split, io.xyz_root(tmp, split, layout))}
+    n_files = export.copy_tree(p.ws / p.split, tmp / p.split, p.link)
+    export.copy_tree(p.ws / "xyz_crop" / p.split, io.xyz_root(tmp, p.split, p.layout), p.link)
+    n_coco = export.write_coco(tmp / p.split, p.name, p.ids)
+    info = export.write_models(tmp, p.objects, p.symmetries)
+    checks = {p.split: export.check_split(tmp, p.split, io.xyz_root(tmp, p.split, p.layout))}
     real = None
-    if include_real and docs:
+    if p.include_real and p.docs:
         from sgpose_cli.generate.real_split import write_real_split
-        real = write_real_split(tmp, docs, objects, real_scope,
-                                depth_scale=cam.get("depth_scale", 1.0), xyz_layout=layout)
+        real = write_real_split(tmp, p.docs, p.objects, p.real_scope,
+                                depth_scale=cam.get("depth_scale", 1.0), xyz_layout=p.layout)
         if real["images"]:
-            export.write_coco(tmp / "train_real", name, ids)
+            export.write_coco(tmp / "train_real", p.name, p.ids)
             checks["train_real"] = export.check_split(tmp, "train_real",
-                                                      io.xyz_root(tmp, "train_real", layout))
-    from sgpose_cli.generate.gdrnpp_files import write_gdrnpp_folder
-    K = io.load_scene_camera(next((ws / split).glob("[0-9]*/scene_camera.json")))
-    scenes = lambda d: sorted(int(p.name) for p in d.glob("[0-9]*") if p.is_dir())  # noqa: E731
-    write_gdrnpp_folder(tmp / "gdrnpp", out, name, {v: k for k, v in names.items()}, info,
-                        next(iter(K.values()))["cam_K"].tolist(),
-                        (int(cam.get("width", 640)), int(cam.get("height", 480))),
-                        scenes(tmp / split),
-                        scenes(tmp / "train_real") if (tmp / "train_real").is_dir() else [])
+                                                      io.xyz_root(tmp, "train_real", p.layout))
+    _gdrnpp_folder(tmp, out, p, {v: k for k, v in names.items()}, info, cam)
     return {"files": n_files, "coco_annotations": n_coco, "checks": checks, "train_real": real,
-            "xyz_layout": layout, "depth_scale": cam.get("depth_scale"),
+            "xyz_layout": p.layout, "depth_scale": cam.get("depth_scale"),
             "diameters_mm": {str(o): round(v["diameter"], 2) for o, v in info.items()}}
+
+
+def _gdrnpp_folder(tmp: Path, out: Path, p: ExportPlan, obj_names: dict[int, str],
+                   info: dict[int, dict], cam: dict) -> None:
+    """tmp/gdrnpp/ (`generate.gdrnpp_files`) for the export that tmp becomes at out."""
+    from sgpose_cli.generate.gdrnpp_files import write_gdrnpp_folder
+
+    def scenes(d: Path) -> list[int]:
+        return sorted(int(s.name) for s in d.glob("[0-9]*") if s.is_dir())
+    cams = io.load_scene_camera(next((p.ws / p.split).glob("[0-9]*/scene_camera.json")))
+    write_gdrnpp_folder(tmp / "gdrnpp", out, p.name, obj_names, info,
+                        next(iter(cams.values()))["cam_K"].tolist(),
+                        (int(cam.get("width", 640)), int(cam.get("height", 480))),
+                        scenes(tmp / p.split), scenes(tmp / "train_real"))
 
 
 def run_export_bop(ctx: StepContext, name: str | None = None, symmetries: Path | None = None,
@@ -83,9 +109,12 @@ def run_export_bop(ctx: StepContext, name: str | None = None, symmetries: Path |
     ids = split_objects(src)
     syms = export.load_symmetries(symmetries) if symmetries is not None else {}
     unknown = sorted(set(syms) - set(ids))
-    if unknown:
-        raise InvalidInputError(symmetries, f"names objects the export lacks (it holds {ids})",
+    if syms and len(unknown) == len(syms):       # surely the wrong file: not silently unused
+        raise InvalidInputError(symmetries, f"names none of the exported objects {ids}",
                                 key=str(unknown[0]))
+    if unknown:                                   # e.g. a whole dataset's models_info.json
+        ctx.log(f"export-bop: {symmetries}: ignoring objects {unknown}, which the export lacks")
+        syms = {o: v for o, v in syms.items() if o in ids}
     docs = [load_views(views_path(ws, o)) for o in ids if views_path(ws, o).is_file()]
     source = Path(docs[0]["dataset"]) if docs else None
     name = name or (source.name if source else "sgpose")
@@ -94,10 +123,12 @@ def run_export_bop(ctx: StepContext, name: str | None = None, symmetries: Path |
     inputs = sorted(src.glob("[0-9]*/scene_gt.json")) + [o.path for o in objects.values()] + \
         ([symmetries] if symmetries is not None else [])
 
+    plan = ExportPlan(ws, split, name, source, ids, objects, syms, docs, include_real,
+                      real_scope, layout, link)
+
     def run() -> dict:
         with atomic_dir(out) as tmp:
-            return _assemble(tmp, out, ws, split, name, source, ids, objects, syms, docs,
-                             include_real, real_scope, layout, link)
+            return _assemble(tmp, out, plan)
 
     unit = Unit(name, {"split": split, "objects": ids, "symmetries": as_path(symmetries),
                        "include_real": include_real, "layout": layout, "link": link,
