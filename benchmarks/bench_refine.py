@@ -16,14 +16,18 @@ With `--megapose CSV` (MegaPose's public LM-O estimates, bop_toolkit
 per target of the chosen objects on every `--image-step`-th image is refined by `sgpose refine`
 (GT masks, and no masks) and both are scored by `sgpose eval` on the same targets: does our
 Gaussian improve another method's poses?
+With `--dataset WS/bop/NAME --split train_pbr` the instances are synthetic images of the
+export (rendered from the same Gaussians, with depth), scored against the export's own point
+clouds; `--depth off,on` adds the RGB-D refinement (median-depth step and ICP first).
 Run: .venv/bin/python benchmarks/bench_refine.py --workspace WS [--objects ape,cat,driller]
-     [--per-object 20] [--starts 0/0,10/30,20/60] [--masks oracle,none] [--cad]
-     [--megapose CSV --image-step 4]
+     [--per-object 20] [--starts 0/0,10/30,20/60] [--masks oracle,none] [--depth off[,on]]
+     [--dataset DIR --split test|train_pbr] [--cad] [--megapose CSV --image-step 4]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 from pathlib import Path
 
@@ -45,12 +49,15 @@ OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
 SYMMETRIC = {10}
 
 
-def instances(ws: Path, ds: io.BopDataset, obj: int, n: int, min_visib: float = 0.3) -> list:
-    """Up to n real test instances of obj (visib_fract >= min_visib), none of its views."""
-    used = {r["im_id"] for r in load_views(views_path(ws, obj))["selected"]}
+def instances(ws: Path, ds: io.BopDataset, obj: int, n: int, min_visib: float = 0.3,
+              split: str = "test") -> list:
+    """Up to n instances of obj (visib_fract >= min_visib) in the split: for the real test
+    split none of its views."""
+    used = {r["im_id"] for r in load_views(views_path(ws, obj))["selected"]} \
+        if split == "test" else set()
     out = []
-    for sc in ds.scene_ids("test"):
-        scene = load_scene(ds, "test", sc, need_info=True)
+    for sc in ds.scene_ids(split):
+        scene = load_scene(ds, split, sc, need_info=True)
         for im in sorted(scene.gt):
             for k, g in enumerate(scene.gt[im]):
                 if g["obj_id"] == obj and im not in used and \
@@ -79,43 +86,50 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
     torch.set_num_threads(cfg.threads)
     starts = [tuple(float(x) for x in s.split("/")) for s in a.starts.split(",")]
     rows, failures = [], []
+    sp = a.split
     for o in objs:
         pts = models[o].pts[::max(1, len(models[o].pts) // 1000)]
-        items = instances(ws, ds, o, a.per_object)
+        items = instances(ws, ds, o, a.per_object, split=sp)
         for scene, im, k in items:
             g = scene.gt[im][k]
             R_g, t_g = g["cam_R_m2c"], g["cam_t_m2c"].ravel() / 1000.0
-            img = io.read_image(ds.rgb_path("test", scene.scene_id, im)).astype(np.float32) / 255
-            vis = io.read_mask(ds.mask_path("test", scene.scene_id, im, k, visib=True))
-            full = io.read_mask(ds.mask_path("test", scene.scene_id, im, k))
+            img = io.read_image(ds.rgb_path(sp, scene.scene_id, im)).astype(np.float32) / 255
+            vis = io.read_mask(ds.mask_path(sp, scene.scene_id, im, k, visib=True))
+            full = io.read_mask(ds.mask_path(sp, scene.scene_id, im, k))
             K = scene.camera[im]["cam_K"]
+            dpath = ds.depth_path(sp, scene.scene_id, im)
+            depth = (io.read_image(dpath).astype(np.float32) * scene.camera[im]["depth_scale"]
+                     / 1000.0) if dpath.is_file() else None
             for si, (deg, mm) in enumerate(starts):
                 rng = np.random.default_rng([o, im, k, si])
                 R0, t0 = perturb(R_g, t_g, deg, mm, rng)
                 ok0 = success(R0, t0, R_g, t_g, pts, info[o]["diameter"], o in SYMMETRIC)
-                for src, s in surfels.items():
-                    for mk in a.masks.split(","):
-                        obs = Observation(img, K, *((vis.astype(np.float32),
-                                                     full.astype(np.float32))
-                                                    if mk == "oracle" else (None, None)))
-                        r = refine_pose(s[o], obs, [(R0, t0)], cfg)
-                        ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
-                                     o in SYMMETRIC)
-                        if not ok and mk == "oracle" and len(failures) < 6:
-                            failures.append(failure_overlay(img, K, r, R_g, t_g, models[o],
-                                                            f"obj {o} im {im} {deg:g}/{mm:g}"))
-                        rows.append({"obj": o, "im": im, "src": src, "masks": mk,
-                                     "start": f"{deg:g} deg / {mm:g} mm", "before": ok0,
-                                     "after": ok,
-                                     "rot": float(geodesic_deg(r.R, R_g)),
-                                     "mm": float(np.linalg.norm(r.t - t_g) * 1000),
-                                     "ms": r.seconds * 1000, "visib": scene.gt_info[im][k]
-                                     ["visib_fract"]})
+                for (src, s), mk, dm in itertools.product(surfels.items(), a.masks.split(","),
+                                                          a.depth.split(",")):
+                    if dm == "on" and depth is None:
+                        raise SystemExit(f"--depth on: {dpath} is missing")
+                    obs = Observation(img, K, *((vis.astype(np.float32),
+                                                 full.astype(np.float32))
+                                                if mk == "oracle" else (None, None)), depth)
+                    r = refine_pose(s[o], obs, [(R0, t0)], cfg, use_depth=dm == "on")
+                    ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
+                                 o in SYMMETRIC)
+                    if not ok and mk == "oracle" and len(failures) < 6:
+                        failures.append(failure_overlay(img, K, r, R_g, t_g, models[o],
+                                                        f"obj {o} im {im} {deg:g}/{mm:g}"))
+                    rows.append({"obj": o, "im": im, "src": src, "masks": mk, "depth": dm,
+                                 "start": f"{deg:g} deg / {mm:g} mm", "before": ok0,
+                                 "after": ok,
+                                 "rot": float(geodesic_deg(r.R, R_g)),
+                                 "mm": float(np.linalg.norm(r.t - t_g) * 1000),
+                                 "ms": r.seconds * 1000, "visib": scene.gt_info[im][k]
+                                 ["visib_fract"]})
         print(f"  obj {o}: {len(items)} instances done", flush=True)
     if failures:
         from sgpose_cli.pose.overlays import overlay_sheet
-        overlay_sheet(ws / "refine_failures.png", failures)
-        print(f"  failures (oracle masks): {ws / 'refine_failures.png'}")
+        sheet = ws / ("refine_failures.png" if sp == "test" else f"refine_failures_{sp}.png")
+        overlay_sheet(sheet, failures)
+        print(f"  failures (oracle masks): {sheet}")
     return rows
 
 
@@ -138,17 +152,19 @@ def cell(rs: list[dict]) -> str:
 
 
 def table(rows: list[dict], names: dict[int, str]) -> None:
-    keys = sorted({(r["src"], r["masks"], r["start"]) for r in rows},
-                  key=lambda k: (k[0], k[1], float(k[2].split()[0])))
+    keys = sorted({(r["src"], r["masks"], r["depth"], r["start"]) for r in rows},
+                  key=lambda k: (k[0], k[1], k[2], float(k[3].split()[0])))
     objs = sorted({r["obj"] for r in rows})
-    print(f"\n{'source':<9}{'masks':<8}{'start':<16}" + "".join(f"{names[o]:>14}" for o in objs)
-          + f"{'mean':>14}{'rot med':>9}{'mm med':>8}{'ms':>7}")
-    for src, mk, st in keys:
-        sel = [r for r in rows if (r["src"], r["masks"], r["start"]) == (src, mk, st)]
+    print(f"\n{'source':<9}{'masks':<8}{'depth':<6}{'start':<16}" +
+          "".join(f"{names[o]:>14}" for o in objs) + f"{'mean':>14}{'rot med':>9}{'mm med':>8}"
+          f"{'ms':>7}")
+    for src, mk, dm, st in keys:
+        sel = [r for r in rows if (r["src"], r["masks"], r["depth"], r["start"]) ==
+               (src, mk, dm, st)]
         per = [[r for r in sel if r["obj"] == o] for o in objs]
         mean_b = np.mean([np.mean([r["before"] for r in rs]) for rs in per])
         mean_a = np.mean([np.mean([r["after"] for r in rs]) for rs in per])
-        print(f"{src:<9}{mk:<8}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
+        print(f"{src:<9}{mk:<8}{dm:<6}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
               f"{mean_b:>8.2f}>{mean_a:.2f}{np.median([r['rot'] for r in sel]):>9.1f}"
               f"{np.median([r['mm'] for r in sel]):>8.1f}{np.median([r['ms'] for r in sel]):>7.0f}")
 
@@ -216,6 +232,11 @@ def main() -> None:
     ap.add_argument("--per-object", type=int, default=20)
     ap.add_argument("--starts", default="0/0,10/30,20/60", help="deg/mm,...")
     ap.add_argument("--masks", default="oracle,none")
+    ap.add_argument("--depth", default="off", help="off, on or off,on (RGB-D needs depth/)")
+    ap.add_argument("--split", default="test", help="test (real) or an export's train_pbr")
+    ap.add_argument("--threshold", type=float, default=None,
+                    help="silhouette alpha level instead of the one calibrated on the views "
+                         "(0.5: the generator's mask definition, for synthetic images)")
     ap.add_argument("--cad", action="store_true", help="also the CAD-surfel upper bound")
     ap.add_argument("--megapose", type=Path, default=None, help="MegaPose's LM-O results CSV")
     ap.add_argument("--image-step", type=int, default=4)
@@ -227,6 +248,10 @@ def main() -> None:
     ds = io.BopDataset(a.dataset or ws / "lmo")
     objs = [OBJS[n] for n in a.objects.split(",")]
     surfels = {"gaussian": {o: object_surfels(ws, o) for o in objs}}
+    for o, s in surfels["gaussian"].items():
+        print(f"  obj {o}: silhouette threshold calibrated on its views {s.threshold:.3f}")
+        if a.threshold is not None:
+            s.threshold = a.threshold
     if a.cad:
         import shutil
 
