@@ -198,17 +198,15 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
         raise UsageError("give exactly one box source: --oracle-boxes or --detections FILE")
     model = load_model(mp)
     ds = io.BopDataset(dataset)
-    if objs:
-        chosen = resolve_objs(objs, dataset_obj_names(ds))
-        lacking = [o for o in chosen if o not in model.classes]
-        if lacking:
-            raise UsageError(f"--obj {lacking[0]}: the model {mp} has no such class (its "
-                             f"classes: {model.classes})")
     only = set(resolve_objs(objs, dataset_obj_names(ds))) if objs else set(model.classes)
+    lacking = sorted(only - set(model.classes))
+    if lacking:
+        raise UsageError(f"--obj {lacking[0]}: the model {mp} has no such class (its "
+                         f"classes: {model.classes})")
     refiner = make_refiner(ctx, sorted(only)) if refine else None
     dets = load_detections(detections) if detections is not None else None
     if dets:
-        ids = {d["obj_id"] for ds_ in dets.values() for d in ds_}
+        ids = {d["obj_id"] for image_dets in dets.values() for d in image_dets}
         if not ids & only:
             raise InvalidInputError(detections, f"no detection of the objects scored "
                                                 f"{sorted(only)}: its obj_ids are {sorted(ids)}")

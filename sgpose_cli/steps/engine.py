@@ -112,9 +112,6 @@ class StepEngine:
         # absolute paths inside the workspace (steps resolve them) as $WS/<relative path>
         return workspace_relative(unit.params, self.workspace)
 
-    def _outputs(self, unit: Unit) -> dict[str, str]:
-        return output_fingerprints(unit.outputs, self.workspace)
-
     @contextlib.contextmanager
     def lock(self, unit: str) -> Iterator[None]:
         """Hold the unit's advisory lock; another holder means UnitBusyError, or a wait."""
@@ -157,12 +154,9 @@ class StepEngine:
         for p in unit.outputs:
             if not p.exists():
                 return "stale", f"output missing: {p}"
-        recorded = marker.get("output_fingerprints")
-        if recorded is not None:
-            now = self._outputs(unit)
-            changed = [k for k, v in recorded.items() if now.get(k) != v]
-            if changed:
-                return "stale", f"output changed since its marker: {changed[0]}"
+        changed = changed_outputs(marker, self.workspace)
+        if changed:
+            return "stale", f"output changed since its marker: {changed[0]}"
         return "done", ""
 
     def run(self, units: list[Unit], on_unit: Callable[[UnitResult], None] | None = None
@@ -211,12 +205,13 @@ class StepEngine:
         return UnitResult(unit.name, "done", reason or "forced", info, elapsed)
 
     def _write_marker(self, unit: Unit, started: str, info: dict[str, Any]) -> None:
+        params = self._params(unit)
         marker = {
             "step": self.step, "unit": unit.name, "sgpose_version": __version__,
-            "params_hash": params_hash(self._params(unit)), "params": self._params(unit),
+            "params_hash": params_hash(params), "params": params,
             "inputs": self._inputs(unit),
             "outputs": [_rel(p, self.workspace) for p in unit.outputs],
-            "output_fingerprints": self._outputs(unit),
+            "output_fingerprints": output_fingerprints(unit.outputs, self.workspace),
             "started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "seed": unit.seed, "info": info,
         }
@@ -245,21 +240,27 @@ def output_fingerprints(outputs: list[Path], workspace: Path) -> dict[str, str]:
     return {_rel(p, workspace): fingerprint(p) for p in outputs if Path(p).is_file()}
 
 
+def _in_ws(rel: str, workspace: Path) -> Path:
+    """A marker's path (workspace-relative, or absolute outside it) as a Path."""
+    return Path(rel) if Path(rel).is_absolute() else Path(workspace) / rel
+
+
+def changed_outputs(marker: dict[str, Any], workspace: Path) -> list[str]:
+    """The marker's output files (as recorded) that are gone or whose size / mtime differ."""
+    return [rel for rel, fp in (marker.get("output_fingerprints") or {}).items()
+            if not _in_ws(rel, workspace).is_file() or
+            fingerprint(_in_ws(rel, workspace)) != fp]
+
+
 def marker_state(marker: dict[str, Any], workspace: Path) -> str:
     """'done', or why a marker's unit is stale judged by its recorded outputs alone (what
     `sgpose status` can tell without the step's inputs): 'output missing: P' or
     'output changed: P'."""
-    ws = Path(workspace)
     for rel in marker.get("outputs", []):
-        p = Path(rel) if Path(rel).is_absolute() else ws / rel
-        if not p.exists():
+        if not _in_ws(rel, workspace).exists():
             return f"output missing: {rel}"
-    recorded = marker.get("output_fingerprints") or {}
-    for rel, fp in recorded.items():
-        p = Path(rel) if Path(rel).is_absolute() else ws / rel
-        if not p.is_file() or fingerprint(p) != fp:
-            return f"output changed: {rel}"
-    return "done"
+    changed = changed_outputs(marker, workspace)
+    return f"output changed: {changed[0]}" if changed else "done"
 
 
 def _rel(p: Path, root: Path) -> str:
