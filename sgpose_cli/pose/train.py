@@ -73,8 +73,9 @@ class PoseTraining:
     def __init__(self, root: Path, out_dir: Path, cfg: PoseConfig, classes: list[int]):
         self.root, self.out, self.cfg, self.classes = Path(root), Path(out_dir), cfg, classes
         torch.set_num_threads(cfg.threads)
-        if not io.BopDataset(self.root).xyz_root("train_pbr").is_dir():
-            raise InvalidInputError(io.BopDataset(self.root).xyz_root("train_pbr"),
+        xyz_root = io.BopDataset(self.root).xyz_root("train_pbr")
+        if not xyz_root.is_dir():
+            raise InvalidInputError(xyz_root,
                                     "missing: no XYZ crops (`sgpose export-bop` writes them)")
         self.models = load_models(self.root, classes, cfg.regions, seed=cfg.seed)
         syn = index_instances(self.root, ["train_pbr"], classes)
