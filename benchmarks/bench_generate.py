@@ -1,6 +1,7 @@
 """Synthetic data generation: tabletop scenes per second end to end (layout, background, render,
 masks, XYZ, encode + write as render-occluded runs them), for the numba forward-only pass and
-the PyTorch reference path, with the GT mesh z-buffer renderer on the same scenes (joint +
+the PyTorch reference path, supersampled renders (`--supersample 1,2`: each factor against the
+first), with the GT mesh z-buffer renderer on the same scenes (joint +
 per-instance masks, what `sgpose masks` does) as a second baseline, all in one run.
 
 Objects: the reconstructions of a workspace (`--workspace WS --obj ape,can,...`, e.g. the LM-O
@@ -45,10 +46,11 @@ def example_workspace() -> tuple[Path, list[int], Path]:
     return ws, [1, 2], ws / "example" / "models"
 
 
-def scenes(ws: Path, ids: list[int], distractors: int):
+def scenes(ws: Path, ids: list[int], distractors: int, supersample: int = 1):
     """The objects and render-occluded's tabletop SceneSource over them."""
     objects = {o: load_object(ws, o) for o in ids}
-    return objects, SceneSource(ws, GenerateConfig(distractors=distractors), objects, None)
+    cfg = GenerateConfig(distractors=distractors, supersample=supersample)
+    return objects, SceneSource(ws, cfg, objects, None)
 
 
 def specs_of(source: SceneSource, seed: tuple[int, ...], n: int) -> list:
@@ -108,17 +110,22 @@ def main() -> None:
     ap.add_argument("--reference-scenes", type=int, default=2)
     ap.add_argument("--distractors", type=int, default=1)
     ap.add_argument("--gt-models", type=Path, default=None)
+    ap.add_argument("--supersample", default="1,2",
+                    help="render px per image px, the first the baseline of the others")
     a = ap.parse_args()
     torch.set_num_threads(2)
     if a.workspace is None:
         ws, ids, gt_models = example_workspace()
     else:
         ws, ids, gt_models = a.workspace, [int(x) for x in a.obj.split(",")], a.gt_models
-    objects, source = scenes(ws, ids, a.distractors)
+    factors = [int(f) for f in a.supersample.split(",")]
+    objects, source = scenes(ws, ids, a.distractors, factors[0])
     out = Path(tempfile.mkdtemp(prefix="bench_gen_out_"))
     run_fast(source, (0, 0), 1, out / "warm")            # numba compile
     n = a.scenes
     fast = run_fast(source, (0, 1), n, out / "run")
+    others = {f: run_fast(scenes(ws, ids, a.distractors, f)[1], (0, 1), n, out / f"ss{f}")
+              for f in factors[1:]}
     specs = specs_of(source, (0, 1), n)
     ref = run_reference(objects, specs[:a.reference_scenes])
     mesh = run_meshes(gt_models, specs) if gt_models is not None else None
@@ -131,6 +138,10 @@ def main() -> None:
     for k in STAGES:
         label = k[:-2] + (" (writer thread)" if k == "write_s" else "")
         print(f"{'  ' + label + ' (ms)':<34}{'':>10}{1000 * fast[k] / n:>10.1f}")
+    for f, o in others.items():
+        print(f"{f'fast, supersampled {f}x':<34}{n / o['total_s']:>10.2f}"
+              f"{1000 * o['total_s'] / n:>10.1f}   render x{o['render_s'] / fast['render_s']:.2f}"
+              f", end to end x{o['total_s'] / fast['total_s']:.2f} of {factors[0]}x")
     print(f"{'PyTorch reference, render only':<34}{1 / ref:>10.2f}{1000 * ref:>10.1f}"
           f"   x{ref / (fast['render_s'] / n):.1f} slower than the fast render")
     if mesh is not None:

@@ -16,16 +16,37 @@ from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.icp import refine_icp
 from sgpose_cli.refine.pose import refine_pose
-from sgpose_cli.refine.render import SurfelTensors
+from sgpose_cli.geometry.roi import window_K
+from sgpose_cli.refine.render import SurfelTensors, render_coverage, render_roi
 from sgpose_cli.refine.rgb import Observation, apply, params_of, roi_frame
 from sgpose_cli.splat.object_gaussian import load_object
 from sgpose_cli.splat.rasterize import render_full
 
 
+def _coverage(s: SurfelTensors, K, R, t, alpha: np.ndarray, factor: int = 4):
+    """(alpha, rgb) of the object as a camera sees it, (H,W) and (H,W,3): rendered at factor x
+    the resolution around its native-resolution render `alpha` and area-averaged (a native
+    render is wider by the rasterizer's 1 px low-pass; `render.render_coverage`)."""
+    ys, xs = np.nonzero(alpha > 0.01)
+    x0, y0 = xs.min() - 4, ys.min() - 4
+    side = int(max(xs.max() - x0, ys.max() - y0)) + 8
+    cov = render_coverage(s, R, t, window_K(K, x0, y0), side, factor, 0.5)
+    soft = cov["alpha_hi"].reshape(side, factor, side, factor).mean((1, 3))
+    h, w = alpha.shape
+    a_out, rgb_out = np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32)
+    ya, xa = max(y0, 0), max(x0, 0)
+    yb, xb = min(y0 + side, h), min(x0 + side, w)
+    win = (slice(ya - y0, yb - y0), slice(xa - x0, xb - x0))
+    a_out[ya:yb, xa:xb] = soft[win]
+    rgb_out[ya:yb, xa:xb] = cov["rgb"][win]
+    return a_out, rgb_out
+
+
 def _scene(recon_ws, example_root, im: int, occlude: bool = False):
     """(surfels, observation, GT R, t m): the object Gaussian of image im's first instance
-    rendered at its GT pose over the example image, masks from its alpha; `occlude` covers the
-    object's left half with a grey box (visible mask without it, full mask whole)."""
+    rendered at its GT pose over the example image (supersampled, as a camera would see it),
+    masks from its alpha; `occlude` covers the object's left half with a grey box (visible
+    mask without it, full mask whole)."""
     ds = io.BopDataset(example_root)
     sc = ds.scene_ids("test")[0]
     scene = load_scene(ds, "test", sc)
@@ -35,11 +56,11 @@ def _scene(recon_ws, example_root, im: int, occlude: bool = False):
     f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
     out = render_full(s.means, s.quats, s.scales, s.opacities, s.sh, f(K), f(R), f(t), 640, 480,
                       sh_degree=s.degree)
-    a = out["alpha"].numpy()
-    img = out["rgb"].numpy() + (1 - a[..., None]) * io.read_image(
+    a, rgb = _coverage(s, K, R, t, out["alpha"].numpy())
+    img = rgb + (1 - a[..., None]) * io.read_image(
         ds.rgb_path("test", sc, im)).astype(np.float32) / 255.0
     full = (a > 0.5).astype(np.float32)
-    d = np.where(a > 0.5, out["depth_median"].numpy(), 0).astype(np.float32)
+    d = np.where(full > 0, out["depth_median"].numpy(), 0).astype(np.float32)
     vis = full.copy()
     if occlude:
         ys, xs = np.nonzero(full)
@@ -195,3 +216,29 @@ def test_segmentation_rles_decode_as_pycocotools_and_our_encoder_write_them(tmp_
     f.write_text(json.dumps([{"scene_id": 2, "image_id": 0, "category_id": 1}]))
     with pytest.raises(InvalidInputError, match=r"\[0\]"):
         load_segmentations(f)
+
+
+def test_coverage_render_has_the_objects_area_where_a_native_render_is_wider():
+    """A fronto-parallel square of 0.1 m at 1 m, tiled by opaque surfels of 1 mm (a
+    reconstruction trained on upsampled crops), seen at f = 400 px: 40 x 40 pixel centres. At the
+    image's resolution the low-pass widens it by about a pixel on each side; supersampled 4x and
+    area-averaged, it covers the pixels a camera's mask would."""
+    g = np.linspace(-0.05, 0.05, 101)
+    xy = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    n = len(xy)
+    s = SurfelTensors(torch.as_tensor(np.c_[xy, np.zeros(n)], dtype=torch.float32),
+                      torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+                      torch.full((n, 2), 0.0006), torch.full((n,), 0.99),
+                      torch.full((n, 1, 3), 0.5), 0, 0.07, xy[:10], np.zeros((1, 3)),
+                      np.zeros((1, 3)))
+    K = np.array([[400.0, 0, 31.5], [0, 400.0, 31.5], [0, 0, 1]])
+    R, t = np.eye(3), np.array([0.0, 0.0, 1.0])
+    half = 400 * (0.05 + 1.17 * 0.0006)            # the alpha-0.5 outline, px from the centre
+    edge = np.sum(np.abs(np.arange(64) - 31.5) < half)          # pixel centres inside
+    native = render_coverage(s, R, t, K, 64, 1, 0.5)["alpha"].sum()
+    fine = render_coverage(s, R, t, K, 64, 4, 0.5)["alpha"].sum()
+    assert abs(np.sqrt(fine) - edge) <= 0.5, (np.sqrt(fine), edge)
+    assert np.sqrt(native) - edge >= 1.5, (np.sqrt(native), edge)
+    # factor 1 is the plain render thresholded
+    plain = render_roi(s, R, t, K, 64)["alpha"] > 0.5
+    assert np.array_equal(render_coverage(s, R, t, K, 64, 1, 0.5)["alpha"] > 0.5, plain)

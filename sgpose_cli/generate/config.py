@@ -32,6 +32,9 @@ class GenerateConfig:
     """Brightness and colour gain per instance: 1 +- this, tinted."""
     noise_sigma: float = 0.0
     """Image noise (8-bit levels); augmentation belongs to training, so off."""
+    supersample: int = 2
+    """Render px per image px, area-averaged (`generate/supersample.py`): at 1 the rasterizer's
+    low-pass widens each object by about a pixel on each side (5-7 % on the LM-O ape and cat)."""
     depth_scale: float = 0.1
     """depth/ PNGs hold depth in mm / depth_scale (0.1: 0.1 mm steps up to 6.5 m)."""
     seed: int = 0
@@ -47,5 +50,6 @@ class GenerateConfig:
                  ("distractors", self.distractors >= 0, ">= 0"),
                  ("light_jitter", 0 <= self.light_jitter < 1, "in [0, 1)"),
                  ("noise_sigma", self.noise_sigma >= 0, ">= 0"),
+                 ("supersample", 1 <= self.supersample <= 4, "1 to 4"),
                  ("depth_scale", self.depth_scale > 0, "> 0")]
         return rule_problems(self, rules)

@@ -37,6 +37,16 @@ def window_K(K, x0: float, y0: float):
     return Kw
 
 
+def upsample_K(K, f: int):
+    """Intrinsics of the same view at f x the resolution, pixel centres kept (integer centres:
+    pixel u covers [u - 0.5, u + 0.5], so u_f = f u + (f - 1) / 2); a torch K stays torch."""
+    A = np.array([[f, 0.0, 0.5 * (f - 1)], [0.0, f, 0.5 * (f - 1)]])
+    if hasattr(K, "clone"):
+        import torch
+        return torch.as_tensor(np.vstack([A, [0, 0, 1.0]]), dtype=K.dtype) @ K
+    return warp_K(K, A)
+
+
 def crop_matrix(center: np.ndarray, scale: float, out_size: int) -> np.ndarray:
     """(2,3) affine map from the image square [centre +- scale/2] to an out_size crop (the
     CenterNet-style `get_affine_transform` of GDRNPP, no rotation)."""

@@ -130,7 +130,7 @@ def make_refiner(ctx: StepContext, classes: list[int]) -> Refiner:
     from sgpose_cli.steps.config import resolve_checked
 
     cfg = resolve_checked("refine", RefineConfig(), {}, ctx.workspace, ctx.log)
-    return Refiner({o: object_surfels(ctx.workspace, o) for o in classes}, cfg)
+    return Refiner({o: object_surfels(ctx.workspace, o, cfg) for o in classes}, cfg)
 
 
 def _wanted(ds: io.BopDataset, targets: Path | None = None

@@ -38,14 +38,17 @@ from sgpose_cli.views.views_file import load_views, views_path
 DEPTH_MODES = ("auto", "on", "off")
 
 
-def object_surfels(workspace: Path, obj_id: int) -> SurfelTensors:
+def object_surfels(workspace: Path, obj_id: int, cfg: RefineConfig | None = None
+                   ) -> SurfelTensors:
     """The refiner's view of a reconstruction: WORKSPACE/splats/obj_XXXXXX/point_cloud.ply as
     tensors, its silhouette threshold calibrated on WORKSPACE/views/obj_XXXXXX/views.json when
     that file exists (exit 3 naming the splat file when the object is not reconstructed)."""
     s = SurfelTensors.of(load_object(workspace, obj_id))
     vf = views_path(workspace, obj_id)
     if vf.is_file():
-        s.threshold = calibrate_threshold(s, load_views(vf))
+        c = cfg or RefineConfig()
+        s.threshold = calibrate_threshold(s, load_views(vf), supersample=c.supersample,
+                                          reference_side=c.reference_side)
     return s
 
 
@@ -172,7 +175,7 @@ def run_refine(ctx: StepContext, dataset: Path, results: Path, split: str = "tes
     ids = sorted(wanted & {e["obj_id"] for e in ests})
     if depth == "on" and not any(ds.depth_path(split, sc, im).is_file() for sc, im in known):
         raise UsageError(f"--depth on: split {split!r} of {ds.root} has no depth images")
-    objects = {o: object_surfels(ws, o) for o in ids}
+    objects = {o: object_surfels(ws, o, cfg) for o in ids}
     source = MaskSource(ds, split, masks, model_dir)
     part_dir = ws / "refine" / Path(name).stem
     params = {**dataclasses.asdict(cfg), "dataset": as_path(ds.root), "split": split,

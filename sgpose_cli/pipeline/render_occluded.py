@@ -18,6 +18,7 @@ from sgpose_cli.errors import InvalidInputError, UsageError
 from sgpose_cli.generate import layout
 from sgpose_cli.generate.compose import render_frame
 from sgpose_cli.generate.config import GenerateConfig
+from sgpose_cli.generate.supersample import supersampled
 from sgpose_cli.generate.writer import ChunkFiles, overlapped, write_frame, write_tables
 from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
 from sgpose_cli.pipeline.reconstruct import object_ids
@@ -92,6 +93,7 @@ def render_images(source: SceneSource, first: int, count: int, seed: tuple[int, 
     the instance, surfel and pair counts; progress(done, count, instances) after each image."""
     cfg = source.cfg
     st: dict = {**dict.fromkeys(STAGES, 0.0), "instances": 0, "surfels": 0, "pairs": 0}
+    renderer = supersampled(cfg.supersample, renderer)
 
     def write(*args) -> None:
         t0 = time.perf_counter()

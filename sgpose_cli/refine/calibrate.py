@@ -1,7 +1,9 @@
 """The silhouette threshold of an object Gaussian, calibrated on its own reconstruction views:
 the alpha level whose region has the area of the views' masks (median over the views). The
 reconstruction's soft edges need not cross its masks at alpha 0.5; comparing renders with masks
-at the calibrated level removes that bias from the silhouette term's depth. CAD-free: the views
+at the calibrated level removes that bias from the silhouette term's depth. Renders are
+supersampled (`render.render_coverage`): at the image's own resolution the rasterizer's low-pass
+alone widens them by a pixel, which no level removes on a small object. CAD-free: the views
 file's poses and masks are the annotations the reconstruction itself used."""
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from sgpose_cli.bop import io
 from sgpose_cli.geometry import roi as groi
 from sgpose_cli.geometry.camera import bbox_from_mask
 from sgpose_cli.pose.geometry import roi_box
-from sgpose_cli.refine.render import SurfelTensors, render_roi
+from sgpose_cli.refine.render import SurfelTensors, coverage_factor, render_coverage
 
 
 def area_threshold(alpha: np.ndarray, area: float) -> float:
@@ -24,10 +26,12 @@ def area_threshold(alpha: np.ndarray, area: float) -> float:
     return float(a[k])
 
 
-def calibrate_threshold(s: SurfelTensors, views_doc: dict, max_side: int = 256,
-                        max_views: int = 10) -> float:
-    """Median over the views (each rendered at its image's own resolution around its mask,
-    up to max_side px) of the alpha level whose area is the mask's; 0.5 without usable views."""
+def calibrate_threshold(s: SurfelTensors, views_doc: dict, max_side: int = 192,
+                        max_views: int = 10, supersample: int = 4,
+                        reference_side: int = 384) -> float:
+    """Median over the views (each rendered around its mask at its image's own resolution, up
+    to max_side px, supersampled as the refiner's reference renders are) of the alpha level
+    whose area is the mask's; 0.5 without usable views."""
     root = Path(views_doc["dataset"])
     levels = []
     for rec in views_doc["selected"][:max_views]:
@@ -42,8 +46,9 @@ def calibrate_threshold(s: SurfelTensors, views_doc: dict, max_side: int = 256,
         t = np.asarray(rec["cam_t_m2c"], float).reshape(3) / 1000.0
         c, scale = roi_box(np.asarray(bbox_from_mask(m), float), m.shape[::-1], None)
         side = int(min(max_side, max(16, round(scale))))
-        a = render_roi(s, R, t, groi.roi_K(K, c, scale, side), side)["alpha"]
+        f = coverage_factor(side, supersample, reference_side)
+        a = render_coverage(s, R, t, groi.roi_K(K, c, scale, side), side, f, 0.5)["alpha_hi"]
         mc = groi.crop(m.astype(np.float32), c, scale, side)
-        levels.append(area_threshold(a, mc.sum()))
+        levels.append(area_threshold(a, mc.sum() * f * f))
     return float(np.clip(np.median(levels), 0.05, 0.95)) if levels else 0.5
 

@@ -22,6 +22,15 @@ class RefineConfig:
     """Gaussian blur (ROI px) of render and observation per level: a silhouette misaligned by
     more than its edge's width is linear only once blurred, so the coarse levels take steps of
     several pixels."""
+    supersample: int = 4
+    """Render px per image px of each level's reference render (its bias map) and of the
+    threshold calibration, area-averaged to the image's pixels: the rasterizer's 1 px low-pass
+    would otherwise widen the silhouette by about a pixel on each side (`render_coverage`)."""
+    rebias_px: float = 0.5
+    """The render-domain bias is re-estimated (one supersampled render) when the accepted
+    pose has moved this far (ROI px, any parameter) from where it was estimated."""
+    reference_side: int = 384
+    """Largest side (px) of a supersampled reference render; the factor drops to fit."""
     min_side: int = 32
     """Smallest ROI side (px)."""
     max_side: int = 192
@@ -63,6 +72,9 @@ class RefineConfig:
         rules = [("levels", len(self.levels) >= 1 and all(0 < float(s) <= 4 for s in self.levels),
                   "one or more ROI resolutions in (0, 4]"),
                  ("min_side", self.min_side >= 8, "at least 8 px"),
+                 ("supersample", self.supersample >= 1, "at least 1"),
+                 ("rebias_px", self.rebias_px > 0, "> 0"),
+                 ("reference_side", self.reference_side >= 16, "at least 16 px"),
                  ("max_side", self.max_side >= self.min_side, ">= min_side"),
                  ("iterations", len(self.iterations) == len(self.levels)
                   and all(int(n) >= 0 for n in self.iterations), "one count >= 0 per level"),

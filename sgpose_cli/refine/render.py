@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from sgpose_cli.geometry.roi import upsample_K
 from sgpose_cli.splat.object_gaussian import ObjectGaussian
 from sgpose_cli.splat.ply import quat_normals
 from sgpose_cli.splat.rasterize import rasterize_surfels
@@ -63,3 +64,28 @@ def render_roi(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarray, si
     return {"rgb": out["rgb"].numpy().astype(np.float64),
             "alpha": out["alpha"].numpy().astype(np.float64),
             "depth": out["depth_median"].numpy().astype(np.float64)}
+
+
+def coverage_factor(side: int, supersample: int, max_side: int) -> int:
+    """Render px per image px of a reference render of `side` image px: `supersample`, fewer
+    where that would exceed max_side px, at least 1."""
+    return int(max(1, min(supersample, max_side // max(side, 1))))
+
+
+def render_coverage(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarray, size: int,
+                    factor: int, threshold: float) -> dict[str, np.ndarray]:
+    """What a binary mask and an image of `size` x `size` px at camera K show of the object:
+    alpha (S,S) the share of each pixel whose sub-pixel render has alpha > threshold, and rgb
+    (S,S,3) premultiplied, from one render at `factor` x the resolution, area-averaged.
+
+    Why: the rasterizer's low-pass (a Gaussian of sqrt(2)/2 px around each surfel's centre,
+    2DGS's filter) spreads every rim surfel over about one pixel of the render, so a render at
+    the image's own resolution is about a pixel wider on each side than the object. For a
+    reconstruction trained on upsampled crops (the LM-O ape: 5x) that is a silhouette 3-4 %
+    too large, which the silhouette term reads as a depth 3-4 % too near (35 mm for the ape at
+    1 m). At `factor` render px per image px the spread is 1 / factor image px."""
+    f = int(factor)
+    hi = render_roi(s, R, t, upsample_K(K, f), size * f)
+    pool = lambda a: a.reshape(size, f, size, f, *a.shape[2:]).mean((1, 3))  # noqa: E731
+    return {"alpha": pool((hi["alpha"] > threshold).astype(np.float64)), "rgb": pool(hi["rgb"]),
+            "alpha_hi": hi["alpha"]}

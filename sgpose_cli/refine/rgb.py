@@ -21,7 +21,8 @@ conditioned as the in-plane terms):
   the render composited over the image - the image, so the background cancels;
 - Cauchy weights on the photometric residuals (IRLS), and a prior toward the initial pose
   (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`, depth held);
-- per level, the render-domain bias (`_Level._bias`) subtracted from every render.
+- the render-domain bias (`_Level.rebias`) subtracted from every render, re-estimated
+  whenever the pose has moved `rebias_px`.
 
 The Jacobian is by forward differences (6 renders of `render.render_roi`, `step_px` apart),
 then kept up to date by Broyden's rank-one rule from each trial step (one render); a step is
@@ -41,7 +42,8 @@ from sgpose_cli.geometry import roi as groi
 from sgpose_cli.geometry.camera import EMPTY_BOX, mask_box_xyxy, project_centre, project_pts
 from sgpose_cli.pose.geometry import roi_box
 from sgpose_cli.refine.config import RefineConfig
-from sgpose_cli.refine.render import SurfelTensors, render_roi
+from sgpose_cli.refine.render import (SurfelTensors, coverage_factor, render_coverage,
+                                      render_roi)
 from sgpose_cli.splat.constants import FILTER_SIZE
 
 
@@ -186,39 +188,49 @@ class _Level:
         self.n = float(self.fr.size ** 2)
         self.renders = 0
         self.w_pho = None
-        self.bias, self.start = self._bias()
+        self.last: tuple[np.ndarray, dict] | None = None    # the latest render and its p
+        self.rebias(np.zeros(6))
 
-    def _bias(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """What a render at this level's resolution shows beyond what the image would show of
-        the same object (sub-pixel low-pass dilation, soft alpha against a binary mask), at the
-        level's start pose: its render minus the mask and image a native-resolution render
-        gives after the observation's own resampling. Subtracted from every render of the
-        level, so the residuals compare like with like. Returns it and the start pose's render
-        with it subtracted (what `raw` gives at p = 0, rendered once)."""
-        fr, s = self.fr, self.s
+    def rebias(self, p: np.ndarray) -> None:
+        """Re-estimate the render-domain bias at the pose p: what a render at this level's
+        resolution shows beyond what the image would show of the object (the sub-pixel
+        low-pass dilation, soft alpha against a binary mask) is its render there minus the
+        mask and image that a supersampled render at the image's resolution
+        (`render_coverage`) gives after the observation's own resampling. It is subtracted
+        from every render until the pose has moved `rebias_px` from p: the bias is a rim along
+        the silhouette, so a stale one drags the pose back to where it was estimated."""
+        fr, s, cfg = self.fr, self.s, self.cfg
         side = int(np.clip(round(fr.scale), fr.size, max(fr.size, 192)))
         K_hi = groi.roi_K(self.obs.K, fr.center, fr.scale, side)
-        hi = render_roi(s, self.R, self.t, K_hi, side)
-        lo = render_roi(s, self.R, self.t, fr.K, fr.size)
-        self.renders += 2
+        f = coverage_factor(side, cfg.supersample, cfg.reference_side)
+        hi = render_coverage(s, *self.pose(p), K_hi, side, f, s.threshold)
+        lo = self._render(p)
+        self.renders += 1
         sigma = FILTER_SIZE * np.sqrt(max(0.0, side ** 2 / fr.size ** 2 - 1.0))
         down = lambda a: cv2.resize(_blur(a.astype(np.float32), sigma), (fr.size, fr.size),  # noqa
                                     interpolation=cv2.INTER_LINEAR).astype(np.float64)
-        start = {"alpha": down((hi["alpha"] > s.threshold).astype(np.float32)),
-                 "rgb": down(hi["rgb"])}
-        return {k: lo[k] - v for k, v in start.items()}, start
+        self.start = {"alpha": down(hi["alpha"]), "rgb": down(hi["rgb"])}
+        self.bias = {k: lo[k] - v for k, v in self.start.items()}
+        self.p_ref = np.array(p, np.float64)
+
+    def _render(self, p: np.ndarray) -> dict[str, np.ndarray]:
+        """The level's render at p (the latest one reused)."""
+        if self.last is not None and np.array_equal(self.last[0], p):
+            return self.last[1]
+        self.renders += 1
+        out = render_roi(self.s, *self.pose(p), self.fr.K, self.fr.size)
+        self.last = (np.array(p, np.float64), out)
+        return out
 
     def pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return apply(self.R, self.t, p, self.obs.K, self.fr)
 
     def raw(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(silhouette, photometric) residuals of the pose p, its render less the bias."""
-        if not np.any(p):
+        if np.array_equal(p, self.p_ref):
             ren = self.start
         else:
-            R, t = self.pose(p)
-            self.renders += 1
-            out = render_roi(self.s, R, t, self.fr.K, self.fr.size)
+            out = self._render(p)
             ren = {k: out[k] - b for k, b in self.bias.items()}
         if self.blur > 0:
             ren = {k: _blur(v, self.blur) for k, v in ren.items()}
@@ -271,6 +283,10 @@ def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
         if c2 < cost:
             p, r, cost, (sil, pho) = p + step, r2, c2, s2
             mu, fresh = mu / 3.0, False
+            if np.abs(p - lv.p_ref).max() > cfg.rebias_px:
+                lv.rebias(p)                       # the bias moved with the pose (J holds)
+                r = lv.vector(*lv.raw(p))
+                cost = lv.cost(r, p)
         elif fresh and mu > 1e3:
             break                                  # no descent even with a fresh Jacobian
         else:
