@@ -24,6 +24,7 @@ class AppContext:
     """What every command gets: the workspace and how loud to be."""
 
     workspace: Path
+    shard: tuple = (0, 1)
     verbose: bool = False
     quiet: bool = False
     console: Console = field(default_factory=lambda: Console(stderr=True))
@@ -48,9 +49,23 @@ def workspace_option(f: Callable) -> Callable:
                         help="Workspace root (as the global option; either place works).")(f)
 
 
+def _set_shard(ctx: click.Context, param: click.Parameter, value: str | None) -> None:
+    if value is not None:
+        from sgpose_cli.steps.engine import parse_shard
+        try:
+            ctx.find_object(AppContext).shard = parse_shard(value)
+        except Exception as e:                       # UsageError: click's own exit 2
+            raise click.BadParameter(str(e).split(": ", 1)[-1], ctx, param) from None
+
+
 def step_options(f: Callable) -> Callable:
-    """--force, --wait, --dry-run, --json, --checksum and -w, shared by every step."""
+    """--force, --wait, --dry-run, --json, --checksum, --shard and -w, shared by every step."""
     f = workspace_option(f)
+    f = click.option("--shard", default=None, expose_value=False, callback=_set_shard,
+                     metavar="K/N",
+                     help="Run only unit i of the step when i mod N = K (a job array's index "
+                          "K of N); N shards over one workspace write what one run "
+                          "writes.")(f)
     f = click.option("--checksum", is_flag=True,
                      help="Fingerprint inputs by sha256 instead of size+mtime.")(f)
     f = click.option("--json", "as_json", is_flag=True,
@@ -128,7 +143,8 @@ def step_context(app: AppContext, force: bool, dry_run: bool, checksum: bool, wa
     from sgpose_cli.pipeline.common import StepContext, no_progress
 
     return StepContext(app.workspace, force=force, dry_run=dry_run, checksum=checksum,
-                       wait=wait, log=app.log, progress=progress or no_progress)
+                       wait=wait, log=app.log, progress=progress or no_progress,
+                       shard=app.shard)
 
 
 def echo_info(results: list[UnitResult]) -> None:

@@ -41,11 +41,14 @@ class StepContext:
     """One log line (the CLI prints it on stderr)."""
     progress: Progress = no_progress
     """Progress of a unit's work."""
+    shard: tuple = (0, 1)
+    """(k, n): run only the units i with i mod n == k (`StepEngine`)."""
 
     def engine(self, step: str) -> StepEngine:
         """The step engine of `step` with these flags."""
         return StepEngine(self.workspace, step, force=self.force, dry_run=self.dry_run,
-                          checksum=self.checksum, wait=self.wait, log=self.log)
+                          checksum=self.checksum, wait=self.wait, log=self.log,
+                          shard=self.shard)
 
 
 @dataclass

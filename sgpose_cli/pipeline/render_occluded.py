@@ -175,11 +175,13 @@ def run_render_occluded(ctx: StepContext, objs: list[str], cli_values: dict,
                     seed=cfg.seed)
 
     n_chunks = math.ceil(source.n / cfg.chunk_size)
-    results = ctx.engine("render-occluded").run([unit(c) for c in range(n_chunks)])
+    eng = ctx.engine("render-occluded")
+    units = [unit(c) for c in range(n_chunks)]
+    results = eng.run(units)
     outputs = {"split": str(ws / cfg.split), "xyz_crop": str(ws / "xyz_crop" / cfg.split)}
     if not ctx.dry_run:
         save_run_config(ws, "render-occluded", cfg, {"objects": ids})
-        if eval_model is not None:
+        if eval_model is not None and eng.complete(units):    # every shard's chunks
             from sgpose_cli.metrics.generate_eval import score_split
             outputs["eval_model"] = score_split(ws, cfg.split, Path(eval_model), ids)
     return StepRun(results, outputs)

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from sgpose_cli import __version__
-from sgpose_cli.errors import SgposeError
+from sgpose_cli.errors import SgposeError, UsageError
 from sgpose_cli.steps.atomic import atomic_write_text, sweep_tmp
 
 
@@ -85,12 +85,32 @@ class UnitResult:
     elapsed_s: float = 0.0
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """(k, n) of a `K/N` shard (0 <= K < N); UsageError (exit 2) for anything else."""
+    try:
+        k, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        raise UsageError(f"--shard {text!r}: expected K/N, e.g. 0/4") from None
+    if not 0 <= k < n:
+        raise UsageError(f"--shard {text!r}: K must be in 0..N-1 and N >= 1")
+    return k, n
+
+
+SHARD_SKIP = "another shard's unit"
+
+
 class StepEngine:
-    """Decides which units of a step are up to date, runs the others, writes their markers."""
+    """Decides which units of a step are up to date, runs the others, writes their markers.
+
+    With shard (k, n), unit i of the step's (stable, sorted) unit list is this process's only
+    when i mod n == k; the others are reported skipped. n processes over one workspace, in
+    any order or at once, then write what one process writes (each unit's lock keeps two
+    from writing one unit): what a Slurm job array or a Kubernetes indexed Job needs."""
 
     def __init__(self, workspace: Path, step: str, force: bool = False, dry_run: bool = False,
                  checksum: bool = False, wait: bool = False,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, shard: tuple[int, int] = (0, 1)):
+        self.shard = shard
         self.workspace = Path(workspace)
         self.step = step
         self.force = force
@@ -159,11 +179,25 @@ class StepEngine:
             return "stale", f"output changed since its marker: {changed[0]}"
         return "done", ""
 
+    def mine(self, units: list[Unit]) -> list[Unit]:
+        """This shard's units (every one without sharding)."""
+        k, n = self.shard
+        return [u for i, u in enumerate(units) if i % n == k]
+
+    def complete(self, units: list[Unit]) -> bool:
+        """Every unit up to date (whichever shard wrote it)."""
+        return all(self.check(u)[0] == "done" for u in units)
+
     def run(self, units: list[Unit], on_unit: Callable[[UnitResult], None] | None = None
             ) -> list[UnitResult]:
-        """Run every unit that is not up to date (all with force); dry run only reports."""
+        """Run every unit of this shard that is not up to date (all with force); dry run only
+        reports."""
         results = []
+        mine = {id(u) for u in self.mine(units)}
         for unit in units:
+            if id(unit) not in mine:
+                results.append(UnitResult(unit.name, "skipped", SHARD_SKIP))
+                continue
             state, reason = self.check(unit)
             if state == "done" and not self.force:
                 res = UnitResult(unit.name, "skipped", "up to date")
