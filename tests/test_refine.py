@@ -16,7 +16,7 @@ from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.icp import refine_icp
 from sgpose_cli.refine.pose import refine_pose
-from sgpose_cli.geometry.roi import window_K
+from sgpose_cli.geometry.roi import block_mean, window_K
 from sgpose_cli.refine.render import SurfelTensors, render_coverage, render_roi
 from sgpose_cli.refine.rgb import Observation, apply, params_of, roi_frame
 from sgpose_cli.splat.object_gaussian import load_object
@@ -31,7 +31,7 @@ def _coverage(s: SurfelTensors, K, R, t, alpha: np.ndarray, factor: int = 4):
     x0, y0 = xs.min() - 4, ys.min() - 4
     side = int(max(xs.max() - x0, ys.max() - y0)) + 8
     cov = render_coverage(s, R, t, window_K(K, x0, y0), side, factor, 0.5)
-    soft = cov["alpha_hi"].reshape(side, factor, side, factor).mean((1, 3))
+    soft = block_mean(cov["alpha_hi"], factor)
     h, w = alpha.shape
     a_out, rgb_out = np.zeros((h, w), np.float32), np.zeros((h, w, 3), np.float32)
     ya, xa = max(y0, 0), max(x0, 0)

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sgpose_cli.generate.supersample import pool, pool_depth, supersampled
+from sgpose_cli.generate.supersample import pool_depth, supersampled
 from sgpose_cli.geometry.camera import project_cam
-from sgpose_cli.geometry.roi import upsample_K
+from sgpose_cli.geometry.roi import block_mean, upsample_K
 from sgpose_cli.splat.instances import render_instances, render_instances_reference
 
 
@@ -25,10 +25,12 @@ def _square(side_m: float = 0.1, z: float = 1.0, n: int = 81, offset=(0.0, 0.0))
             np.zeros(k, np.int32), sigma)
 
 
-def test_pool_and_depth_pool_are_block_means():
+def test_block_mean_and_depth_pool_are_block_means():
     rng = np.random.default_rng(0)
     a = rng.random((6, 8, 3)).astype(np.float32)
-    assert np.allclose(pool(a, 2)[1, 2], a[2:4, 4:6].mean((0, 1)), atol=1e-6)
+    assert np.allclose(block_mean(a, 2)[1, 2], a[2:4, 4:6].mean((0, 1)), atol=1e-6)
+    assert block_mean(a, 2).dtype == np.float32
+    assert block_mean(a.astype(np.float64), 2).dtype == np.float64
     d = np.array([[1.0, 0.0], [3.0, 2.0]], np.float32)
     w = np.array([[1.0, 1.0], [0.5, 0.5]], np.float32)
     # the empty sub-pixel has no weight: (1 * 1 + 0.5 * 3 + 0.5 * 2) / 2

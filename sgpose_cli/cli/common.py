@@ -51,10 +51,11 @@ def workspace_option(f: Callable) -> Callable:
 
 def _set_shard(ctx: click.Context, param: click.Parameter, value: str | None) -> None:
     if value is not None:
+        from sgpose_cli.errors import UsageError
         from sgpose_cli.steps.engine import parse_shard
         try:
             ctx.find_object(AppContext).shard = parse_shard(value)
-        except Exception as e:                       # UsageError: click's own exit 2
+        except UsageError as e:                      # as click's own bad value: exit 2
             raise click.BadParameter(str(e).split(": ", 1)[-1], ctx, param) from None
 
 

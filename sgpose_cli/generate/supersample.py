@@ -17,26 +17,15 @@ from typing import Callable
 
 import numpy as np
 
-from sgpose_cli.geometry.roi import upsample_K
+from sgpose_cli.geometry.roi import block_mean, upsample_K
 from sgpose_cli.splat.instances import render_instances
-
-
-def pool(a: np.ndarray, f: int) -> np.ndarray:
-    """Mean over f x f pixel blocks of an (f H, f W, ...) map: (H, W, ...), float32 (a sum of
-    f^2 strided views: numpy's mean over a reshaped block axis is several times slower)."""
-    out = np.zeros((a.shape[0] // f, a.shape[1] // f) + a.shape[2:], np.float32)
-    for dy in range(f):
-        for dx in range(f):
-            out += a[dy::f, dx::f]
-    out *= 1.0 / (f * f)
-    return out
 
 
 def pool_depth(depth: np.ndarray, weight: np.ndarray, f: int) -> np.ndarray:
     """Weighted mean of the sub-pixels' depth (0 = none), weighted by their alpha: (H, W, ...),
     0 where no sub-pixel has depth."""
     wgt = np.where(depth > 0, weight, np.float32(0.0))
-    num, den = pool(wgt * depth, f), pool(wgt, f)
+    num, den = block_mean(wgt * depth, f), block_mean(wgt, f)
     return np.where(den > 0, num / np.maximum(den, 1e-12), np.float32(0.0)).astype(np.float32)
 
 
@@ -51,7 +40,7 @@ def supersampled(f: int, renderer: Callable = render_instances) -> Callable:
                **kw) -> dict:
         out = renderer(means, quats, scales, opacities, colors, inst, n_inst,
                        upsample_K(K, f), width * f, height * f, **kw)
-        res = {k: pool(out[k], f) for k in ("rgb", "alpha", "share", "inst_alpha")}
+        res = {k: block_mean(out[k], f) for k in ("rgb", "alpha", "share", "inst_alpha")}
         res["depth"] = pool_depth(out["depth"], out["alpha"], f)
         res["inst_depth"] = pool_depth(out["inst_depth"], out["inst_alpha"], f)
         res["n_pairs"] = out["n_pairs"]

@@ -47,6 +47,19 @@ def upsample_K(K, f: int):
     return warp_K(K, A)
 
 
+def block_mean(a: np.ndarray, f: int) -> np.ndarray:
+    """Mean over f x f pixel blocks of an (f H, f W, ...) map: (H, W, ...) in a's float dtype
+    (a sum of f^2 strided views: numpy's mean over a reshaped block axis is several times
+    slower). What a render at `upsample_K(K, f)` shows at K's pixels."""
+    dt = a.dtype if np.issubdtype(a.dtype, np.floating) else np.float64
+    out = np.zeros((a.shape[0] // f, a.shape[1] // f) + a.shape[2:], dt)
+    for dy in range(f):
+        for dx in range(f):
+            out += a[dy::f, dx::f]
+    out *= 1.0 / (f * f)
+    return out
+
+
 def crop_matrix(center: np.ndarray, scale: float, out_size: int) -> np.ndarray:
     """(2,3) affine map from the image square [centre +- scale/2] to an out_size crop (the
     CenterNet-style `get_affine_transform` of GDRNPP, no rotation)."""

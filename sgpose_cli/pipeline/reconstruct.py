@@ -121,13 +121,10 @@ def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any
                     verify=lambda: splat_problems(out / "point_cloud.ply"))
 
     eng = ctx.engine("reconstruct")
-    units = {o: make_unit(o) for o in obj_ids}
     if ctx.force and not ctx.dry_run:   # a forced run starts over instead of resuming
-        mine = {id(u) for u in eng.mine(list(units.values()))}   # this shard's objects only
-        for o in obj_ids:
-            if id(units[o]) in mine:
-                ckpt_path(splat_dir(ws, o)).unlink(missing_ok=True)
-    results = eng.run(list(units.values()))
+        for o in eng.mine(obj_ids):      # this shard's objects only
+            ckpt_path(splat_dir(ws, o)).unlink(missing_ok=True)
+    results = eng.run([make_unit(o) for o in obj_ids])
     if not ctx.dry_run:
         save_run_config(ws, "reconstruct", cfg)
     return StepRun(results, {"splats": [str(splat_dir(ws, o)) for o in obj_ids]})

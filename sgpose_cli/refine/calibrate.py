@@ -16,7 +16,8 @@ from sgpose_cli.bop import io
 from sgpose_cli.geometry import roi as groi
 from sgpose_cli.geometry.camera import bbox_from_mask
 from sgpose_cli.pose.geometry import roi_box
-from sgpose_cli.refine.render import SurfelTensors, coverage_factor, render_coverage
+from sgpose_cli.refine.render import (REFERENCE_MAX_SIDE, SurfelTensors, coverage_factor,
+                                      render_coverage)
 
 
 def area_threshold(alpha: np.ndarray, area: float) -> float:
@@ -26,7 +27,7 @@ def area_threshold(alpha: np.ndarray, area: float) -> float:
     return float(a[k])
 
 
-def calibrate_threshold(s: SurfelTensors, views_doc: dict, max_side: int = 192,
+def calibrate_threshold(s: SurfelTensors, views_doc: dict, max_side: int = REFERENCE_MAX_SIDE,
                         max_views: int = 10, supersample: int = 4,
                         reference_side: int = 384) -> float:
     """Median over the views (each rendered around its mask at its image's own resolution, up

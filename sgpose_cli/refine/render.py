@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from sgpose_cli.geometry.roi import upsample_K
+from sgpose_cli.geometry.roi import block_mean, upsample_K
 from sgpose_cli.splat.object_gaussian import ObjectGaussian
 from sgpose_cli.splat.ply import quat_normals
 from sgpose_cli.splat.rasterize import rasterize_surfels
@@ -66,6 +66,11 @@ def render_roi(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarray, si
             "depth": out["depth_median"].numpy().astype(np.float64)}
 
 
+REFERENCE_MAX_SIDE = 192
+"""Largest ROI side (image px) of a reference render and of the threshold calibration's: both
+define the silhouette the refiner compares with, so they share it."""
+
+
 def coverage_factor(side: int, supersample: int, max_side: int) -> int:
     """Render px per image px of a reference render of `side` image px: `supersample`, fewer
     where that would exceed max_side px, at least 1."""
@@ -86,6 +91,5 @@ def render_coverage(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarra
     1 m). At `factor` render px per image px the spread is 1 / factor image px."""
     f = int(factor)
     hi = render_roi(s, R, t, upsample_K(K, f), size * f)
-    pool = lambda a: a.reshape(size, f, size, f, *a.shape[2:]).mean((1, 3))  # noqa: E731
-    return {"alpha": pool((hi["alpha"] > threshold).astype(np.float64)), "rgb": pool(hi["rgb"]),
-            "alpha_hi": hi["alpha"]}
+    return {"alpha": block_mean((hi["alpha"] > threshold).astype(np.float64), f),
+            "rgb": block_mean(hi["rgb"], f), "alpha_hi": hi["alpha"]}

@@ -42,8 +42,8 @@ from sgpose_cli.geometry import roi as groi
 from sgpose_cli.geometry.camera import EMPTY_BOX, mask_box_xyxy, project_centre, project_pts
 from sgpose_cli.pose.geometry import roi_box
 from sgpose_cli.refine.config import RefineConfig
-from sgpose_cli.refine.render import (SurfelTensors, coverage_factor, render_coverage,
-                                      render_roi)
+from sgpose_cli.refine.render import (REFERENCE_MAX_SIDE, SurfelTensors, coverage_factor,
+                                      render_coverage, render_roi)
 from sgpose_cli.splat.constants import FILTER_SIZE
 
 
@@ -200,7 +200,7 @@ class _Level:
         from every render until the pose has moved `rebias_px` from p: the bias is a rim along
         the silhouette, so a stale one drags the pose back to where it was estimated."""
         fr, s, cfg = self.fr, self.s, self.cfg
-        side = int(np.clip(round(fr.scale), fr.size, max(fr.size, 192)))
+        side = int(np.clip(round(fr.scale), fr.size, max(fr.size, REFERENCE_MAX_SIDE)))
         K_hi = groi.roi_K(self.obs.K, fr.center, fr.scale, side)
         f = coverage_factor(side, cfg.supersample, cfg.reference_side)
         hi = render_coverage(s, *self.pose(p), K_hi, side, f, s.threshold)

@@ -179,10 +179,11 @@ class StepEngine:
             return "stale", f"output changed since its marker: {changed[0]}"
         return "done", ""
 
-    def mine(self, units: list[Unit]) -> list[Unit]:
-        """This shard's units (every one without sharding)."""
+    def mine(self, items: list) -> list:
+        """This shard's items of a list in the step's unit order (every one without
+        sharding): the units themselves, or what they were made from."""
         k, n = self.shard
-        return [u for i, u in enumerate(units) if i % n == k]
+        return [u for i, u in enumerate(items) if i % n == k]
 
     def complete(self, units: list[Unit]) -> bool:
         """Every unit up to date (whichever shard wrote it)."""
@@ -193,9 +194,9 @@ class StepEngine:
         """Run every unit of this shard that is not up to date (all with force); dry run only
         reports."""
         results = []
-        mine = {id(u) for u in self.mine(units)}
-        for unit in units:
-            if id(unit) not in mine:
+        k, n = self.shard
+        for i, unit in enumerate(units):
+            if i % n != k:
                 results.append(UnitResult(unit.name, "skipped", SHARD_SKIP))
                 continue
             state, reason = self.check(unit)
