@@ -131,7 +131,7 @@ def layer_violations(graph: dict[str, set[str]]) -> list[str]:
     out = []
     for mod in sorted(graph):
         pkg = mod.split(".")[1] if mod.count(".") else ""
-        if pkg in ("pipeline", "cli") or mod.count(".") == 0:
+        if pkg in ("pipeline", "cli", "__main__") or mod.count(".") == 0:   # __main__: `sgpose`
             continue
         above = STEP_LAYERS + tuple(f"sgpose_cli.{p}" for p in NEVER_REACHES.get(pkg, ()))
         bad = sorted(m for m in reachable(graph, mod) if m.startswith(above))

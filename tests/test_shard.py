@@ -61,3 +61,71 @@ def test_two_shards_write_what_one_run_writes(run_cli, recon_ws, tmp_path):
     res = run_cli("-w", wss[1], *args, "--json")              # unsharded: nothing left to do
     assert {u["status"] for u in res.json()["units"]} == {"skipped"}
     assert run_cli("-w", wss[1], *args, "--shard", "2/2").code == 2
+
+
+def test_worker_argv_and_inner_shards():
+    from sgpose_cli.steps.executor import inner_shards, worker_argv
+    argv = ["-w", "ws", "render-occluded", "--workers", "2", "--executor=local", "--shard",
+            "1/3", "--n", "6"]
+    assert worker_argv(argv, (4, 6)) == ["-w", "ws", "render-occluded", "--n", "6",
+                                         "--shard", "4/6"]
+    # worker j of W over outer shard (k, n) takes the units i % n == k, (i // n) % W == j
+    shards = inner_shards((1, 3), 2)
+    assert shards == [(1, 6), (4, 6)]
+    for i in range(30):
+        owners = [s for s in shards if i % s[1] == s[0]]
+        assert len(owners) == (1 if i % 3 == 1 else 0)
+
+
+def test_workers_write_what_one_process_writes(run_cli, recon_ws, tmp_path):
+    wss = []
+    for name in ("one", "workers"):
+        ws = tmp_path / name
+        shutil.copytree(recon_ws, ws, ignore=shutil.ignore_patterns("train_pbr", "xyz_crop",
+                                                                    "bop"))
+        wss.append(ws)
+    args = ["render-occluded", "--obj", "mug,block", "--n", "6", "--chunk-size", "2"]
+    assert run_cli("-w", wss[0], *args).code == 0
+    res = run_cli("-w", wss[1], *args, "--workers", "2", "--json")
+    assert res.code == 0, res.err
+    doc = res.json()
+    assert [u["status"] for u in doc["units"]] == ["done"] * 3
+    assert all(u["reason"] == "by a worker" and u["images"] == 2 for u in doc["units"]), doc
+    assert "[worker 1]" in res.err
+    one, two = _files(wss[0]), _files(wss[1])
+    assert one == two and len(one) > 20
+    res = run_cli("-w", wss[1], *args, "--workers", "2", "--json")   # all done: no workers
+    assert {u["status"] for u in res.json()["units"]} == {"skipped"}
+    assert "[worker" not in res.err
+
+
+def test_a_failing_worker_fails_the_step_with_its_exit_code(tmp_path):
+    from sgpose_cli.errors import SgposeError
+    from sgpose_cli.steps.executor import ShardExecutor
+    lines = []
+    ex = ShardExecutor(["-w", str(tmp_path), "select-views", "--dataset",
+                        str(tmp_path / "missing"), "--obj", "ape"], workers=2, log=lines.append)
+    with pytest.raises(SgposeError) as e:
+        ex((0, 1), 2)
+    assert e.value.exit_code == 3 and "--shard 0/2" in str(e.value)
+    assert any(x.startswith("[worker 1] ") and "missing" in x for x in lines)
+
+
+def test_ray_tasks_write_what_one_process_writes(run_cli, recon_ws, tmp_path):
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'sgpose[ray]')")
+    import ray
+    wss = []
+    for name in ("one", "ray"):
+        ws = tmp_path / name
+        shutil.copytree(recon_ws, ws, ignore=shutil.ignore_patterns("train_pbr", "xyz_crop",
+                                                                    "bop"))
+        wss.append(ws)
+    args = ["render-occluded", "--obj", "mug,block", "--n", "6", "--chunk-size", "2"]
+    assert run_cli("-w", wss[0], *args).code == 0
+    try:
+        res = run_cli("-w", wss[1], *args, "--executor", "ray", "--json")
+    finally:
+        ray.shutdown()
+    assert res.code == 0, res.err
+    assert [u["reason"] for u in res.json()["units"]] == ["by a worker"] * 3
+    assert _files(wss[0]) == _files(wss[1])

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import click
 
-from sgpose_cli.cli.common import AppContext, split_objs, step_context, step_options
+from sgpose_cli.cli.common import (AppContext, device_option, split_objs, step_context,
+                                   step_options)
 
 
 @click.command("eval", short_help="Score a BOP results CSV as bop_toolkit does.",
@@ -40,12 +41,14 @@ from sgpose_cli.cli.common import AppContext, split_objs, step_context, step_opt
                    "comma-separated.")
 @click.option("--out", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Report folder [default: WORKSPACE/eval/<results name>].")
+@device_option
 @step_options
 @click.pass_context
 def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path | None,
              model_dir: Path | None, oracle_boxes: bool, detections: Path | None, solver: str,
              refine: bool, targets_path: Path | None, objs: tuple[str, ...], out: Path | None,
-             force: bool, dry_run: bool, as_json: bool, checksum: bool, wait: bool) -> None:
+             device: str | None, force: bool, dry_run: bool, as_json: bool, checksum: bool,
+             wait: bool) -> None:
     """Score pose estimates (a results CSV, or a trained model's on the split's real images)
     against the dataset's GT as bop_toolkit does."""
     from sgpose_cli.pipeline.evaluate import run_eval
@@ -60,7 +63,7 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
     if model_dir is not None:
         from sgpose_cli.pipeline.eval_model import run_eval_model
         run = run_eval_model(sctx, dataset, model_dir, split, oracle_boxes, detections, solver,
-                             out, refine, targets_path, split_objs(objs))
+                             out, refine, targets_path, split_objs(objs), device)
     else:
         run = run_eval(sctx, dataset, results_path, split, targets_path, split_objs(objs), out)
     res, doc, label = run.results[0], run.outputs["doc"], run.outputs["labels"]

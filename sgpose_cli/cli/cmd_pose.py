@@ -7,8 +7,9 @@ from pathlib import Path
 
 import click
 
-from sgpose_cli.cli.common import (AppContext, ProgressBars, echo_info, explicit_values, report,
-                                   split_objs, step_context, step_options)
+from sgpose_cli.cli.common import (AppContext, ProgressBars, device_option, echo_info,
+                                   explicit_values, report, split_objs, step_context,
+                                   step_options)
 
 
 @click.command("train-pose", short_help="Train the pose network on an exported dataset.",
@@ -19,13 +20,15 @@ from sgpose_cli.cli.common import (AppContext, ProgressBars, echo_info, explicit
 @click.option("--obj", "objs", multiple=True,
               help="Objects to train [default: every object of models_info.json]; "
                    "repeatable or comma-separated.")
-@click.option("--preset", type=click.Choice(["tiny", "lite", "full"]), default="lite",
-              show_default=True, help="tiny: tests; lite: CPU (128 px ROIs); full: GPU.")
+@click.option("--preset", type=click.Choice(["tiny", "lite", "full"]), default=None,
+              help="tiny: tests; lite: CPU (128 px ROIs); full: GPU [default: full on CUDA, "
+                   "else lite].")
 @click.option("--iterations", type=click.IntRange(1), default=None,
               help="Training iterations [default: the preset's].")
 @click.option("--batch", type=click.IntRange(1), default=None,
               help="ROIs per iteration [default: the preset's].")
 @click.option("--seed", type=int, default=None, help="Seed [default: 0].")
+@device_option
 @step_options
 @click.pass_context
 def train_pose_cmd(ctx: click.Context, dataset, objs, preset, force, dry_run, as_json, checksum,
@@ -36,7 +39,7 @@ def train_pose_cmd(ctx: click.Context, dataset, objs, preset, force, dry_run, as
     app: AppContext = ctx.obj
     t0 = time.time()
     cli = {k: v for k, v in explicit_values(ctx).items()
-           if k in ("iterations", "batch", "seed") and v is not None}
+           if k in ("iterations", "batch", "seed", "device") and v is not None}
     with ProgressBars(app, as_json) as bars:
         run = run_train_pose(step_context(app, force, dry_run, checksum, wait, bars), dataset,
                              split_objs(objs), cli, preset)

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import click
 
-from sgpose_cli.cli.common import (AppContext, ProgressBars, echo_info, explicit_values, report,
-                                   split_objs, step_context, step_options)
+from sgpose_cli.cli.common import (AppContext, ProgressBars, device_option, echo_info,
+                                   explicit_values, report, split_objs, step_context,
+                                   step_options)
 
 # CLI options that set a config key of the same name; --no-X flags switch X off
-CONFIG_OPTIONS = ("iterations", "resolution", "init", "seed")
+CONFIG_OPTIONS = ("iterations", "resolution", "init", "seed", "device")
 OFF_FLAGS = ("warp", "geo", "normal", "prune")
 
 
@@ -43,6 +44,7 @@ OFF_FLAGS = ("warp", "geo", "normal", "prune")
                    "layout 3DGS / 2DGS loaders assume).")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the initial points, view order and warps.")
+@device_option
 @step_options
 @click.pass_context
 def reconstruct_cmd(ctx: click.Context, objs, views_file, preset, eval_model, compact_ply,

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from sgpose_cli.cli.common import (AppContext, ProgressBars, echo_info, report, split_objs,
-                                   step_context, step_options)
+from sgpose_cli.cli.common import (AppContext, ProgressBars, device_option, echo_info, report,
+                                   split_objs, step_context, step_options)
 
 
 @click.command("refine", short_help="Refine a BOP results CSV against the images.",
@@ -31,10 +31,11 @@ from sgpose_cli.cli.common import (AppContext, ProgressBars, echo_info, report, 
 @click.option("--depth", type=click.Choice(["auto", "on", "off"]), default="auto",
               show_default=True, help="RGB-D ICP first where the split has depth (auto), "
                                       "always (on: exit 2 without depth) or never.")
+@device_option
 @step_options
 @click.pass_context
 def refine_cmd(ctx: click.Context, dataset, split, results, objs, masks, model_dir, depth,
-               force, dry_run, as_json, checksum, wait, **_options) -> None:
+               device, force, dry_run, as_json, checksum, wait, **_options) -> None:
     """Refine each pose of a results CSV against its image with the workspace's object
     Gaussians; write WORKSPACE/results/METHOD-refined_DATASET-SPLIT.csv."""
     from sgpose_cli.pipeline.refine import run_refine
@@ -45,7 +46,8 @@ def refine_cmd(ctx: click.Context, dataset, split, results, objs, masks, model_d
         raise click.UsageError("give at most one mask source: --masks or --model")
     with ProgressBars(app, as_json) as bars:
         run = run_refine(step_context(app, force, dry_run, checksum, wait, bars), dataset,
-                         results, split, split_objs(objs), masks, model_dir, depth)
+                         results, split, split_objs(objs), masks, model_dir, depth,
+                         {"device": device} if device else {})
     report(app, "refine", run.results, as_json, t0, outputs=run.outputs, dry_run=dry_run,
            human=lambda: (echo_info(run.results),
                           click.echo(f"refined CSV: {run.outputs['results']} (masks: "

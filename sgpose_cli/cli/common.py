@@ -25,6 +25,10 @@ class AppContext:
 
     workspace: Path
     shard: tuple = (0, 1)
+    argv: list = field(default_factory=list)
+    """The command line after the program name (what parallel workers run again)."""
+    workers: int = 1
+    executor: str = "local"
     verbose: bool = False
     quiet: bool = False
     console: Console = field(default_factory=lambda: Console(stderr=True))
@@ -59,9 +63,26 @@ def _set_shard(ctx: click.Context, param: click.Parameter, value: str | None) ->
             raise click.BadParameter(str(e).split(": ", 1)[-1], ctx, param) from None
 
 
+def _set_app(key: str) -> Callable:
+    def cb(ctx: click.Context, param: click.Parameter, value) -> None:
+        if value is not None:
+            setattr(ctx.find_object(AppContext), key, value)
+    return cb
+
+
 def step_options(f: Callable) -> Callable:
-    """--force, --wait, --dry-run, --json, --checksum, --shard and -w, shared by every step."""
+    """--force, --wait, --dry-run, --json, --checksum, --shard, --workers, --executor and -w,
+    shared by every step."""
     f = workspace_option(f)
+    f = click.option("--executor", type=click.Choice(["local", "ray"]), default=None,
+                     expose_value=False, callback=_set_app("executor"),
+                     help="Where --workers run: local processes, or Ray tasks on the cluster "
+                          "of RAY_ADDRESS (a local one without it; pip install "
+                          "'sgpose[ray]'). With ray and no --workers: a task per unit.")(f)
+    f = click.option("--workers", type=click.IntRange(min=0), default=None,
+                     expose_value=False, callback=_set_app("workers"), metavar="N",
+                     help="Run the units in N worker processes at once (each a --shard of "
+                          "this command; the cores are split between them).")(f)
     f = click.option("--shard", default=None, expose_value=False, callback=_set_shard,
                      metavar="K/N",
                      help="Run only unit i of the step when i mod N = K (a job array's index "
@@ -77,6 +98,14 @@ def step_options(f: Callable) -> Callable:
                      help="Wait for another sgpose process writing the same unit.")(f)
     f = click.option("--force", is_flag=True, help="Redo the selected units.")(f)
     return f
+
+
+def device_option(f: Callable) -> Callable:
+    """--device, for the steps that run torch (train-pose, reconstruct, refine, eval --model)."""
+    return click.option("--device", default=None, metavar="auto|cpu|cuda[:N]",
+                        help="Where torch computes [default: the step's config key device, "
+                             "else $SGPOSE_DEVICE, else auto: CUDA when torch sees a GPU]; "
+                             "cuda without one: exit 2.")(f)
 
 
 def split_objs(objs: tuple[str, ...] | list[str]) -> list[str]:
@@ -142,10 +171,14 @@ def step_context(app: AppContext, force: bool, dry_run: bool, checksum: bool, wa
                  progress=None):
     """The pipeline's StepContext: the workspace, the shared step flags, logs on stderr."""
     from sgpose_cli.pipeline.common import StepContext, no_progress
+    from sgpose_cli.steps.executor import ShardExecutor
 
+    parallel = app.executor == "ray" or app.workers > 1
+    ex = (ShardExecutor(app.argv, 0 if app.executor == "ray" and app.workers == 1
+                        else app.workers, app.executor, app.log) if parallel else None)
     return StepContext(app.workspace, force=force, dry_run=dry_run, checksum=checksum,
                        wait=wait, log=app.log, progress=progress or no_progress,
-                       shard=app.shard)
+                       shard=app.shard, executor=ex)
 
 
 def echo_info(results: list[UnitResult]) -> None:

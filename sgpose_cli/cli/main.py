@@ -21,7 +21,15 @@ from sgpose_cli.cli.common import AppContext
 from sgpose_cli.errors import SgposeError
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Cli(click.Group):
+    """The top group; keeps the command line it parsed (parallel workers run it again)."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        ctx.meta["sgpose.argv"] = list(args)
+        return super().parse_args(ctx, args)
+
+
+@click.group(cls=_Cli, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--workspace", "-w", type=click.Path(path_type=Path, file_okay=False),
               envvar="SGPOSE_WORKSPACE", default=".", show_default=True,
               help="Workspace root (a BOP dataset root for sgpose's outputs, plus .sgpose/).")
@@ -31,7 +39,8 @@ from sgpose_cli.errors import SgposeError
 @click.pass_context
 def cli(ctx: click.Context, workspace: Path, verbose: bool, quiet: bool) -> None:
     """sgpose: CAD-free BOP-format training data for 6D pose from ~10 posed views."""
-    ctx.obj = AppContext(workspace=workspace, verbose=verbose, quiet=quiet)
+    ctx.obj = AppContext(workspace=workspace, verbose=verbose, quiet=quiet,
+                         argv=ctx.meta.get("sgpose.argv", []))
 
 
 def _register() -> None:

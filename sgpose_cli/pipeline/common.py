@@ -43,12 +43,14 @@ class StepContext:
     """Progress of a unit's work."""
     shard: tuple = (0, 1)
     """(k, n): run only the units i with i mod n == k (`StepEngine`)."""
+    executor: Any = None
+    """Runs several units at once in worker processes or Ray tasks (`steps.executor`)."""
 
     def engine(self, step: str) -> StepEngine:
         """The step engine of `step` with these flags."""
         return StepEngine(self.workspace, step, force=self.force, dry_run=self.dry_run,
                           checksum=self.checksum, wait=self.wait, log=self.log,
-                          shard=self.shard)
+                          shard=self.shard, executor=self.executor)
 
 
 @dataclass

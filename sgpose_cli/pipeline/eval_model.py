@@ -9,7 +9,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from sgpose_cli import devices
 from sgpose_cli.bop import io
 from sgpose_cli.bop.detections import load_detections
 from sgpose_cli.bop.results import format_results
@@ -122,15 +124,15 @@ def overlays_of(model, img: np.ndarray, scene, im: int, res: ImageEstimates
     return out
 
 
-def make_refiner(ctx: StepContext, classes: list[int]) -> Refiner:
+def make_refiner(ctx: StepContext, classes: list[int], device: torch.device) -> Refiner:
     """The refiner of `eval --model --refine`: every class's object Gaussian from the workspace
-    (exit 3 naming the missing one), the refine config (env > toml > defaults)."""
+    (exit 3 naming the missing one) on device, the refine config (env > toml > defaults)."""
     from sgpose_cli.refine.config import RefineConfig
     from sgpose_cli.pipeline.refine import object_surfels
     from sgpose_cli.steps.config import resolve_checked
 
     cfg = resolve_checked("refine", RefineConfig(), {}, ctx.workspace, ctx.log)
-    return Refiner({o: object_surfels(ctx.workspace, o, cfg) for o in classes}, cfg)
+    return Refiner({o: object_surfels(ctx.workspace, o, cfg, device) for o in classes}, cfg)
 
 
 def _wanted(ds: io.BopDataset, targets: Path | None = None
@@ -182,28 +184,29 @@ def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets
 def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str = "test",
                    oracle_boxes: bool = False, detections: Path | None = None,
                    solver: str = "patch-pnp", out: Path | None = None, refine: bool = False,
-                   targets_path: Path | None = None, objs: list[str] | None = None
-                   ) -> StepRun:
+                   targets_path: Path | None = None, objs: list[str] | None = None,
+                   device: str | None = None) -> StepRun:
     """Estimate (and refine, on the workspace's object Gaussians) and score; outputs: the
     eval document with this step's extras (`doc`) and the dataset's object labels
     (`labels`); targets_path: a targets file instead of the dataset's; objs: score only these
-    (each must be one of the model's classes: exit 2 otherwise)."""
+    (each must be one of the model's classes: exit 2 otherwise); device: a --device value."""
     from sgpose_cli.pipeline.evaluate import run_eval
     from sgpose_cli.pose.infer import load_model
 
+    dev = devices.resolve_device(device)        # a usage error before any input's
     mp = Path(model_dir) / "model.pt"
     if not mp.is_file():
         raise InvalidInputError(mp, "no trained model (`sgpose train-pose` writes it)")
     if oracle_boxes == (detections is not None):
         raise UsageError("give exactly one box source: --oracle-boxes or --detections FILE")
-    model = load_model(mp)
+    model = load_model(mp, dev)
     ds = io.BopDataset(dataset)
     only = set(resolve_objs(objs, dataset_obj_names(ds))) if objs else set(model.classes)
     lacking = sorted(only - set(model.classes))
     if lacking:
         raise UsageError(f"--obj {lacking[0]}: the model {mp} has no such class (its "
                          f"classes: {model.classes})")
-    refiner = make_refiner(ctx, sorted(only)) if refine else None
+    refiner = make_refiner(ctx, sorted(only), dev) if refine else None
     dets = load_detections(detections) if detections is not None else None
     if dets:
         ids = {d["obj_id"] for image_dets in dets.values() for d in image_dets}
@@ -231,7 +234,8 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
     extras = {"results": str(csv), "targets": str(tfile), "excluded_reconstruction_views":
               skipped, "excluded_real_training_images": trained,
               "boxes": "oracle (GT bbox_visib)" if dets is None else str(detections),
-              "solver": solver, "refined": refine, "instances": len(times),
+              "solver": solver, "refined": refine, "device": devices.describe(dev),
+              "instances": len(times),
               "ms_per_instance": round(1000 * float(np.mean(times)), 2) if times else None,
               "overlays": str(res_dir / f"{name}_overlays.png")}
     return StepRun(run.results, {**run.outputs, "doc": {**run.outputs["doc"], **extras}})

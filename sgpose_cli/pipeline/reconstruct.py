@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from sgpose_cli import devices
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError, UsageError
 from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
@@ -87,6 +88,8 @@ def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any
     ws = ctx.workspace
     cfg: ReconConfig = resolve_checked("reconstruct", make_preset(preset), cli_values, ws,
                                        ctx.log)
+    dev = devices.resolve_device(cfg.device)
+    cfg = dataclasses.replace(cfg, device=devices.describe(dev))
     obj_ids = object_ids(ws, objs)
     if views_file is not None and len(obj_ids) > 1:
         raise UsageError("--views names one object's views file; give one --obj")
@@ -105,15 +108,18 @@ def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any
             res = reconstruct(load_views(vf), out, cfg, lambda rec: ctx.progress(
                 f"reconstruct {name}", rec["it"], cfg.iterations,
                 f"loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.1f} "
-                f"surfels {rec['surfels']}"), ply_sh_degree=None if compact_ply else 3)
-            return summary(score(res, eval_model) if eval_model is not None else res.metrics)
+                f"surfels {rec['surfels']}"), ply_sh_degree=None if compact_ply else 3,
+                              device=dev)
+            return {"device": cfg.device,
+                    **summary(score(res, eval_model) if eval_model is not None else res.metrics)}
 
         def note() -> str:
             it = 0 if ctx.force else resume_iteration(ckpt_path(out), cfg)
             return (f"resuming {name} at iteration {it}/{cfg.iterations} from "
                     f"{ckpt_path(out)}") if it else ""
 
-        return Unit(name=name, params={**dataclasses.asdict(cfg), "views": str(vf.resolve()),
+        return Unit(name=name, params={**devices.hashed(dataclasses.asdict(cfg)),
+                                       "views": str(vf.resolve()),
                                        "eval_model": str(eval_model),
                                        "compact_ply": compact_ply},
                     inputs=[vf], outputs=[out / "point_cloud.ply", out / "metrics.json"],

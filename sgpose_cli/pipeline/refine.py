@@ -15,7 +15,9 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from sgpose_cli import devices
 from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.bop.detections import load_segmentations, rle_mask
@@ -38,12 +40,13 @@ from sgpose_cli.views.views_file import load_views, views_path
 DEPTH_MODES = ("auto", "on", "off")
 
 
-def object_surfels(workspace: Path, obj_id: int, cfg: RefineConfig | None = None
-                   ) -> SurfelTensors:
+def object_surfels(workspace: Path, obj_id: int, cfg: RefineConfig | None = None,
+                   device: torch.device | str = "cpu") -> SurfelTensors:
     """The refiner's view of a reconstruction: WORKSPACE/splats/obj_XXXXXX/point_cloud.ply as
-    tensors, its silhouette threshold calibrated on WORKSPACE/views/obj_XXXXXX/views.json when
-    that file exists (exit 3 naming the splat file when the object is not reconstructed)."""
-    s = SurfelTensors.of(load_object(workspace, obj_id))
+    tensors on device, its silhouette threshold calibrated on
+    WORKSPACE/views/obj_XXXXXX/views.json when that file exists (exit 3 naming the splat file
+    when the object is not reconstructed)."""
+    s = SurfelTensors.of(load_object(workspace, obj_id)).to(device)
     vf = views_path(workspace, obj_id)
     if vf.is_file():
         c = cfg or RefineConfig()
@@ -162,6 +165,8 @@ def run_refine(ctx: StepContext, dataset: Path, results: Path, split: str = "tes
 
     ws = ctx.workspace
     cfg: RefineConfig = resolve_checked("refine", RefineConfig(), cli_values or {}, ws, ctx.log)
+    dev = devices.resolve_device(cfg.device)
+    cfg = dataclasses.replace(cfg, device=devices.describe(dev))
     if depth not in DEPTH_MODES:
         raise UsageError(f"invalid value for --depth: {depth!r} ({', '.join(DEPTH_MODES)})")
     ds = io.BopDataset(dataset)
@@ -175,10 +180,11 @@ def run_refine(ctx: StepContext, dataset: Path, results: Path, split: str = "tes
     ids = sorted(wanted & {e["obj_id"] for e in ests})
     if depth == "on" and not any(ds.depth_path(split, sc, im).is_file() for sc, im in known):
         raise UsageError(f"--depth on: split {split!r} of {ds.root} has no depth images")
-    objects = {o: object_surfels(ws, o, cfg) for o in ids}
+    objects = {o: object_surfels(ws, o, cfg, dev) for o in ids}
     source = MaskSource(ds, split, masks, model_dir)
     part_dir = ws / "refine" / Path(name).stem
-    params = {**dataclasses.asdict(cfg), "dataset": as_path(ds.root), "split": split,
+    params = {**devices.hashed(dataclasses.asdict(cfg)), "dataset": as_path(ds.root),
+              "split": split,
               "objects": ids, "masks": masks if masks in (None, "oracle") else as_path(masks),
               "model": as_path(model_dir), "depth": depth}
     inputs = [results] + [splat_dir(ws, o) / "point_cloud.ply" for o in ids] + \

@@ -8,10 +8,14 @@ import json
 import time
 from pathlib import Path
 
+import torch
+
+from sgpose_cli import devices
 from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import dataset_obj_names
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
+from sgpose_cli.pose import distributed
 from sgpose_cli.pose.config import PoseConfig, pose_preset
 from sgpose_cli.pose.data import read_models_info
 from sgpose_cli.figures import save_figure
@@ -95,50 +99,87 @@ def _size_threads(ctx: StepContext, want: int, busy: float | None = None) -> int
     return use
 
 
-def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values: dict,
-                   preset: str = "lite") -> StepRun:
-    """Train the pose network on an exported dataset (config: CLI > env > toml > preset)."""
+def pose_config(ctx: StepContext, cli_values: dict, preset: str | None
+                ) -> tuple[PoseConfig, torch.device]:
+    """The config (CLI > env > toml > preset) and its device; without a preset, full on CUDA
+    and lite elsewhere."""
+    ws = ctx.workspace
+    cfg = resolve_checked("train-pose", pose_preset(preset or "lite"), cli_values, ws, ctx.log)
+    dev = devices.resolve_device(cfg.device)
+    if preset is None and dev.type == "cuda":
+        cfg = resolve_checked("train-pose", pose_preset("full"), cli_values, ws)
+    return dataclasses.replace(cfg, device=devices.describe(dev)), dev
+
+
+def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int]) -> dict:
+    """A finished run's model.pt, config.toml, log.json and train_curve.png; its report."""
     from sgpose_cli.pose.infer import save_model
+
+    save_model(out / "model.pt", tr.net, cfg, classes, tr.models,
+               {(i.scene, i.im_id) for i in tr.real})
+    atomic_write_text(out / "config.toml", to_toml("train-pose", dataclasses.asdict(cfg)))
+    atomic_write_text(out / "log.json", json.dumps({"train": tr.log, "val": tr.val_log,
+                                                    "classes": classes,
+                                                    "instances": len(tr.syn),
+                                                    "real_instances": len(tr.real)}))
+    curve_png(out / "train_curve.png", tr.log, tr.val_log)
+    last = tr.val_log[-1] if tr.val_log else {}
+    return {"device": cfg.device, "ranks": distributed.world()[1], "iterations": tr.it,
+            "train_minutes": round(tr.elapsed / 60, 2),
+            "instances": len(tr.syn), "real_instances": len(tr.real),
+            "final_loss": round(tr.log[-1]["loss"], 4), **last}
+
+
+def train(ctx: StepContext, root: Path, out: Path, cfg: PoseConfig, classes: list[int],
+          dev: torch.device) -> dict:
+    """Train (or resume) to the end; rank 0 writes the outputs and returns the report (the
+    other ranks of a torchrun train beside it and return {})."""
     from sgpose_cli.pose.train import PoseTraining, ckpt_file
 
+    main = distributed.is_main()
+    if ctx.force and main:      # a forced run starts over, also past a broken checkpoint
+        ckpt_file(out).unlink(missing_ok=True)
+    distributed.barrier()
+    tr = PoseTraining(root, out, cfg, classes, dev)
+    _size_threads(ctx, max(1, cfg.threads // distributed.local_size()))
+    if not main:
+        tr.train()
+        distributed.finish()
+        return {}
+    if tr.set_aside:
+        ctx.log(f"train-pose {root.name}: the checkpoint was of another config; kept as "
+                f"{tr.set_aside}, training from iteration 0")
+    if tr.resumed_at:
+        ctx.log(f"train-pose {root.name}: resuming at iteration {tr.resumed_at}/"
+                f"{cfg.iterations} from {tr.ckpt}")
+    tr.train(lambda r: ctx.progress(f"train-pose {root.name}", r["it"], cfg.iterations,
+                                    f"loss {r['loss']:.3f}"))
+    distributed.finish()
+    return write_outputs(out, tr, cfg, classes)
+
+
+def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values: dict,
+                   preset: str | None = "lite") -> StepRun:
+    """Train the pose network on an exported dataset (config: `pose_config`); under torchrun
+    every rank trains and rank 0 alone writes the files and the done-marker."""
     ws, root = ctx.workspace, Path(dataset)
-    cfg: PoseConfig = resolve_checked("train-pose", pose_preset(preset), cli_values, ws,
-                                      ctx.log)
+    cfg, dev = pose_config(ctx, cli_values, preset)
     if not root.is_dir():
         raise InvalidInputError(root, "the dataset folder is missing")
     classes = dataset_classes(root, objs)
     out = ws / "pose" / root.name
-
-    def run() -> dict:
-        if ctx.force:      # a forced run starts over, also past a broken checkpoint
-            ckpt_file(out).unlink(missing_ok=True)
-        tr = PoseTraining(root, out, cfg, classes)
-        _size_threads(ctx, cfg.threads)
-        if tr.set_aside:
-            ctx.log(f"train-pose {root.name}: the checkpoint was of another config; kept as "
-                    f"{tr.set_aside}, training from iteration 0")
-        if tr.resumed_at:
-            ctx.log(f"train-pose {root.name}: resuming at iteration {tr.resumed_at}/"
-                    f"{cfg.iterations} from {tr.ckpt}")
-        tr.train(lambda r: ctx.progress(f"train-pose {root.name}", r["it"], cfg.iterations,
-                                        f"loss {r['loss']:.3f}"))
-        save_model(out / "model.pt", tr.net, cfg, classes, tr.models,
-                   {(i.scene, i.im_id) for i in tr.real})
-        atomic_write_text(out / "config.toml", to_toml("train-pose", dataclasses.asdict(cfg)))
-        atomic_write_text(out / "log.json", json.dumps({"train": tr.log, "val": tr.val_log,
-                                                        "classes": classes,
-                                                        "instances": len(tr.syn),
-                                                        "real_instances": len(tr.real)}))
-        curve_png(out / "train_curve.png", tr.log, tr.val_log)
-        last = tr.val_log[-1] if tr.val_log else {}
-        return {"iterations": tr.it, "train_minutes": round(tr.elapsed / 60, 2),
-                "instances": len(tr.syn), "real_instances": len(tr.real),
-                "final_loss": round(tr.log[-1]["loss"], 4), **last}
-
+    run = lambda: train(ctx, root, out, cfg, classes, dev)  # noqa: E731
     inputs = [root / "models" / "models_info.json"] + sorted(root.glob("train_*/*/scene_gt.json"))
-    unit = Unit(root.name, {**dataclasses.asdict(cfg), "dataset": str(root.resolve()),
-                            "classes": classes}, inputs, [out / "model.pt"], run, seed=cfg.seed)
-    results = ctx.engine("train-pose").run([unit])
+    unit = Unit(root.name, {**devices.hashed(dataclasses.asdict(cfg)),
+                            "dataset": str(root.resolve()), "classes": classes}, inputs,
+                [out / "model.pt"], run, seed=cfg.seed)
+    eng = ctx.engine("train-pose")
+    if not distributed.is_main():     # another rank: train beside rank 0, write nothing
+        if ctx.dry_run or (eng.check(unit)[0] == "done" and not ctx.force):
+            return StepRun([], {})
+        run()
+        return StepRun([], {})
+    results = eng.run([unit])
     if not ctx.dry_run:
         save_run_config(ws, "train-pose", cfg)
     return StepRun(results, {"model": str(out / "model.pt")})

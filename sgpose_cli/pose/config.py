@@ -60,6 +60,10 @@ class PoseConfig:
     """Seed of the sampling, the augmentation and the initialisation."""
     threads: int = 2
     """torch threads."""
+    device: str = ""
+    """auto, cpu, cuda or cuda:N (empty: $SGPOSE_DEVICE, else auto); bf16 autocast on CUDA."""
+    loader_workers: int = 0
+    """Processes that load batches ahead (0: one loader thread; -1: the cores less one)."""
 
     def problems(self) -> list[tuple[str, str]]:
         """(key, message) for values training cannot use."""
@@ -74,7 +78,8 @@ class PoseConfig:
                  ("real_ratio", 0 <= self.real_ratio <= 1, "in [0, 1]"),
                  ("val_frac", 0 <= self.val_frac < 1, "in [0, 1)"),
                  ("checkpoint_every", self.checkpoint_every >= 1, "at least 1"),
-                 ("val_every", self.val_every >= 1, "at least 1")]
+                 ("val_every", self.val_every >= 1, "at least 1"),
+                 ("loader_workers", self.loader_workers >= -1, ">= -1")]
         return rule_problems(self, rules)
 
 
@@ -85,7 +90,8 @@ PRESETS: dict[str, dict] = {
     "lite": {},
     "full": {"preset": "full", "in_res": 256, "widths": (64, 128, 256, 512), "head_ch": 256,
              "pnp_ch": 128, "fc": (1024, 256), "regions": 64, "batch": 36, "iterations": 40000,
-             "lr": 8e-4, "weight_decay": 0.01, "warmup": 1000, "threads": 16},
+             "lr": 8e-4, "weight_decay": 0.01, "warmup": 1000, "threads": 16,
+             "loader_workers": -1},
 }
 
 

@@ -175,6 +175,16 @@ class RoiBatch(Generic[A]):
             out[f.name] = torch.as_tensor(a if a.dtype.kind in "bi" else a.astype(np.float32))
         return RoiBatch(**out)
 
+    def to(self, device: torch.device) -> RoiBatch[torch.Tensor]:
+        """The batch's tensors on device."""
+        return RoiBatch(**{f.name: getattr(self, f.name).to(device, non_blocking=True)
+                           for f in dataclasses.fields(RoiBatch)})
+
+    def pin_memory(self) -> RoiBatch[torch.Tensor]:
+        """The batch in pinned host memory (the DataLoader's pin_memory for CUDA copies)."""
+        return RoiBatch(**{f.name: getattr(self, f.name).pin_memory()
+                           for f in dataclasses.fields(RoiBatch)})
+
     def select(self, idx) -> RoiBatch:
         """The ROIs idx (an index array or tensor) of a stacked batch."""
         return RoiBatch(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
@@ -235,6 +245,9 @@ class RoiDataset:
             K=it.K, center=c, box_wh=box[2:].copy(), ratio=np.float64(ratio),
             scale=np.float64(s))
 
-    def batch(self, idx: list[int], rng: np.random.Generator | None) -> RoiBatch[torch.Tensor]:
-        """The samples idx stacked as tensors."""
-        return RoiBatch.stack([self.sample(i, rng) for i in idx])
+    def batch(self, idx: list[int], rngs: list[np.random.Generator] | None
+              ) -> RoiBatch[torch.Tensor]:
+        """The samples idx stacked as tensors, sample j augmented from rngs[j] (none without
+        rngs)."""
+        return RoiBatch.stack([self.sample(i, rngs[j] if rngs is not None else None)
+                               for j, i in enumerate(idx)])

@@ -17,7 +17,7 @@ from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import coord2d
 from sgpose_cli.pose.net import GDRNet
 from sgpose_cli.pose.train import net_shape
-from sgpose_cli import torch_files
+from sgpose_cli import devices, torch_files
 from sgpose_cli.errors import InvalidInputError
 
 MODEL_FORMAT = "sgpose-pose-model"   # model.pt's "format" key
@@ -57,8 +57,9 @@ def save_model(path: Path, net: GDRNet, cfg: PoseConfig, classes: list[int], mod
                             **model_fields(cfg, classes, models, real_images)})
 
 
-def load_model(path: Path) -> PoseModel:
-    """Read a model file written by save_model (exit 3 naming the file for any other)."""
+def load_model(path: Path, device: torch.device | str = "cpu") -> PoseModel:
+    """Read a model file written by save_model (on any device) onto device (exit 3 naming the
+    file for any other)."""
     st = torch_files.load(path, "pose model file")
     if st.get("format") != MODEL_FORMAT or st.get("version") != MODEL_VERSION:
         raise InvalidInputError(path, f"not a {MODEL_FORMAT} version {MODEL_VERSION} file "
@@ -73,7 +74,7 @@ def load_model(path: Path) -> PoseModel:
         size = {int(o): v.numpy() for o, v in st["size"].items()}
     except (KeyError, TypeError, RuntimeError, AttributeError) as e:
         raise InvalidInputError(path, f"inconsistent model file ({str(e)[:200]})") from None
-    net.eval()
+    net.to(device).eval()
     return PoseModel(net, cfg, [int(c) for c in st["classes"]], lo, size,
                      frozenset((int(sc), int(im)) for sc, im in st.get("real_images", [])))
 
@@ -91,9 +92,12 @@ def forward_roi(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
     out_r = cfg.in_res // 4
     roi = groi.crop(img, c, s, cfg.in_res).transpose(2, 0, 1)
     c2d = groi.crop(coord2d(w, h), c, s, out_r, nearest=True)
-    cls = torch.as_tensor([model.classes.index(obj_id)])
-    out = model.net(torch.as_tensor(roi)[None], torch.as_tensor(c2d.transpose(2, 0, 1))[None],
-                    cls)
+    dev = next(model.net.parameters()).device
+    cls = torch.as_tensor([model.classes.index(obj_id)], device=dev)
+    with devices.autocast(dev):
+        out = model.net(torch.as_tensor(roi)[None].to(dev),
+                        torch.as_tensor(c2d.transpose(2, 0, 1))[None].to(dev), cls)
+    out = {k: v.float().cpu() for k, v in out.items()}
     box_wh = np.maximum(np.asarray(bbox_xywh[2:], float), 1.0)
     t = pg.site_decode(out["out_site"], torch.as_tensor(K[None]), torch.as_tensor(c[None]),
                        torch.as_tensor(box_wh[None]), torch.as_tensor([out_r / s]))

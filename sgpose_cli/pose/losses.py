@@ -35,12 +35,13 @@ def point_matching(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tenso
     return torch.stack(losses).mean()
 
 
-def gdrn_losses(out: dict, batch: RoiBatch, points: torch.Tensor, syms: list[torch.Tensor]
-                ) -> dict[str, torch.Tensor]:
+def gdrn_losses(out: dict, batch: RoiBatch, points: torch.Tensor, syms: list[torch.Tensor],
+                vis_norm: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Every loss term (a dict of scalars; their sum is the training loss) of the network's
-    outputs `out` against the batch's targets."""
+    outputs `out` against the batch's targets. vis_norm: the normaliser of the per-pixel terms
+    (default: the batch's visible pixels; under DDP the whole batch's over the world size)."""
     vis = batch.gt_vis.float()
-    n_vis = vis.sum().clamp_min(1.0)
+    n_vis = vis.sum().clamp_min(1.0) if vis_norm is None else vis_norm
     xyz = (torch.sigmoid(out["out_xyz"]) - batch.gt_xyz).abs() * vis[:, None]
     region = F.cross_entropy(out["out_region"], batch.gt_region, reduction="none") * vis
     R, _ = predicted_pose(out, batch)

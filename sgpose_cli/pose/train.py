@@ -1,7 +1,9 @@
 """Training of the pose network on an exported BOP dataset: AdamW with GDRNPP's flat-and-anneal
 schedule, one class-aware model for the chosen objects, every iteration's samples drawn from
 (seed, iteration) so a checkpoint resumes exactly; a validation curve on held-back synthetic
-instances (ADD-0.1d against the reconstruction's points, Patch-PnP poses)."""
+instances (ADD-0.1d against the reconstruction's points, Patch-PnP poses). On the CPU or a
+CUDA device (bf16 autocast of the forward pass there), in one process or data-parallel under
+torchrun (`pose.distributed`)."""
 
 from __future__ import annotations
 
@@ -9,18 +11,20 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
 
-from sgpose_cli import torch_files
+from sgpose_cli import devices, torch_files
 from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.geometry.rotations import geodesic_deg
+from sgpose_cli.pose import distributed
 from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import RoiBatch, RoiDataset, index_instances, load_models
 from sgpose_cli.pose.losses import gdrn_losses, predicted_pose
@@ -44,7 +48,9 @@ def net_shape(cfg: PoseConfig, n_classes: int) -> NetShape:
 
 
 def config_hash(cfg: PoseConfig, classes: list[int]) -> str:
-    blob = json.dumps([dataclasses.asdict(cfg), classes], sort_keys=True, default=str)
+    """Short sha256 of what a run computes (not where: `devices.hashed`)."""
+    blob = json.dumps([devices.hashed(dataclasses.asdict(cfg)), classes], sort_keys=True,
+                      default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -70,8 +76,11 @@ def ckpt_file(out_dir: Path) -> Path:
 class PoseTraining:
     """The state of one training run: data, network, optimiser, iteration and log."""
 
-    def __init__(self, root: Path, out_dir: Path, cfg: PoseConfig, classes: list[int]):
+    def __init__(self, root: Path, out_dir: Path, cfg: PoseConfig, classes: list[int],
+                 device: torch.device | str = "cpu"):
         self.root, self.out, self.cfg, self.classes = Path(root), Path(out_dir), cfg, classes
+        self.dev = distributed.rank_device(torch.device(device))
+        distributed.init(self.dev, cfg.batch)
         torch.set_num_threads(cfg.threads)
         xyz_root = io.BopDataset(self.root).xyz_root("train_pbr")
         if not xyz_root.is_dir():
@@ -89,17 +98,25 @@ class PoseTraining:
         self.ds_syn, self.ds_real, self.ds_val = mk(self.syn, True), mk(self.real, True), \
             mk(self.val, False)
         torch.manual_seed(cfg.seed)
-        self.net = GDRNet(net_shape(cfg, len(classes)))
+        self.net = GDRNet(net_shape(cfg, len(classes))).to(self.dev)
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
                                      weight_decay=cfg.weight_decay)
         self.it, self.elapsed, self.log, self.val_log = 0, 0.0, [], []
         self.ckpt = ckpt_file(self.out)
         self.set_aside: Path | None = None
         self.resumed_at = self._resume()
-        self.points = {o: torch.as_tensor(m.points, dtype=torch.float32)
+        self.train_net = self._parallel()
+        self.points = {o: torch.as_tensor(m.points, dtype=torch.float32, device=self.dev)
                        for o, m in self.models.items()}
-        self.syms = {o: torch.as_tensor(m.symmetries, dtype=torch.float32)
+        self.syms = {o: torch.as_tensor(m.symmetries, dtype=torch.float32, device=self.dev)
                      for o, m in self.models.items()}
+
+    def _parallel(self) -> torch.nn.Module:
+        """The module the training steps call: the network, wrapped in DDP under torchrun."""
+        if distributed.world()[1] <= 1:
+            return self.net
+        ids = [self.dev.index] if self.dev.type == "cuda" else None
+        return torch.nn.parallel.DistributedDataParallel(self.net, device_ids=ids)
 
     def _resume(self) -> int:
         """The iteration of the checkpoint under this config, loaded (0 without one). A
@@ -109,6 +126,8 @@ class PoseTraining:
             return 0
         st = torch_files.load(self.ckpt, "train-pose checkpoint")
         if st.get("hash") != config_hash(self.cfg, self.classes):
+            if not distributed.is_main():
+                return 0
             self.set_aside = self.ckpt.with_name(f"last-{st.get('hash') or 'unknown'}.pt")
             self.ckpt.replace(self.set_aside)
             return 0
@@ -119,40 +138,54 @@ class PoseTraining:
         return self.it
 
     def save(self) -> None:
-        """Checkpoint the run atomically."""
+        """Checkpoint the run atomically (rank 0 only under torchrun)."""
+        if not distributed.is_main():
+            return
         torch_files.save(self.ckpt, {"it": self.it, "elapsed": self.elapsed, "log": self.log,
                                      "val": self.val_log, "net": self.net.state_dict(),
                                      "opt": self.opt.state_dict(),
                                      "hash": config_hash(self.cfg, self.classes)})
 
-    def _draw(self, it: int) -> tuple[RoiDataset, list[int], np.random.Generator]:
+    def _draw(self, it: int) -> tuple[RoiDataset, list[int], list[int]]:
+        """Iteration it's dataset, and this rank's share of its sample indices and
+        augmentation seeds (each sample augmented from its own seed, so a share of the batch
+        is augmented as in the whole batch)."""
         rng = np.random.default_rng([self.cfg.seed, it])
         use_real = bool(self.real) and rng.random() < self.cfg.real_ratio
         ds = self.ds_real if use_real else self.ds_syn
-        return ds, rng.integers(0, len(ds), self.cfg.batch).tolist(), rng
+        idx = rng.integers(0, len(ds), self.cfg.batch).tolist()
+        seeds = rng.integers(0, 2 ** 63 - 1, self.cfg.batch).tolist()
+        share = distributed.rank_share(self.cfg.batch)
+        return ds, idx[share], seeds[share]
 
     def load_batch(self, it: int) -> RoiBatch:
-        """Iteration it's batch (a function of the seed and it alone)."""
-        ds, idx, rng = self._draw(it)
-        return ds.batch(idx, rng)
+        """This rank's part of iteration it's batch (a function of the seed and it alone)."""
+        ds, idx, seeds = self._draw(it)
+        return ds.batch(idx, [np.random.default_rng(s) for s in seeds])
 
     def step(self, it: int, batch: RoiBatch | None = None) -> dict[str, float]:
         """One optimiser step on iteration it's batch (loaded here when not given); returns
         the loss terms."""
-        batch = self.load_batch(it) if batch is None else batch
+        batch = (self.load_batch(it) if batch is None else batch).to(self.dev)
         for g in self.opt.param_groups:
             g["lr"] = self.cfg.lr * lr_factor(it - 1, self.cfg)
         self.net.train()
-        out = self.net(batch.roi, batch.coord2d, batch.cls)
+        with devices.autocast(self.dev):
+            out = self.train_net(batch.roi, batch.coord2d, batch.cls)
+        out = {k: v.float() for k, v in out.items()}
         objs = [self.classes[c] for c in batch.cls.tolist()]
+        size = distributed.world()[1]
+        # per-pixel terms are normalised by the visible pixels of the whole batch, every rank's
+        vis_norm = distributed.all_sum(batch.gt_vis.sum().float()).clamp_min(1.0) / size
         terms = gdrn_losses(out, batch, torch.stack([self.points[o] for o in objs]),
-                            [self.syms[o] for o in objs])
+                            [self.syms[o] for o in objs], vis_norm)
         loss = sum(v * (self.cfg.pm_weight if k == "pm" else 1.0) for k, v in terms.items())
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
-        return {"it": it, "loss": float(loss.detach()),
-                **{k: float(v.detach()) for k, v in terms.items()}}
+        vals = distributed.all_sum(torch.stack([loss, *terms.values()]).detach()) / size
+        return {"it": it, "loss": float(vals[0]),
+                **{k: float(v) for k, v in zip(terms, vals[1:].tolist())}}
 
     @torch.no_grad()
     def validate(self, max_items: int = 64) -> dict[str, float]:
@@ -164,8 +197,10 @@ class PoseTraining:
         hits, errs = [], []
         for i0 in range(0, len(idx), 16):
             batch = self.ds_val.batch(idx[i0:i0 + 16], None)
-            out = self.net(batch.roi, batch.coord2d, batch.cls)
-            R, t = predicted_pose(out, batch)
+            with devices.autocast(self.dev):
+                out = self.net(batch.roi.to(self.dev), batch.coord2d.to(self.dev),
+                               batch.cls.to(self.dev))
+            R, t = predicted_pose({k: v.float().cpu() for k, v in out.items()}, batch)
             for b in range(len(R)):
                 m = self.models[self.classes[int(batch.cls[b])]]
                 Rg, tg = batch.gt_R[b].numpy(), batch.gt_t[b].numpy()
@@ -176,17 +211,33 @@ class PoseTraining:
                 "val_rot_deg": float(np.mean(errs))}
 
     def train(self, progress: Callable[[dict], None] | None = None) -> None:
-        """Run (or resume) to cfg.iterations; the next batch loads on a worker thread while
-        the network trains on this one (image decoding and torch release the GIL)."""
-        cfg = self.cfg
-        with ThreadPoolExecutor(1, thread_name_prefix="sgpose-loader") as pool:
-            nxt = pool.submit(self.load_batch, self.it + 1)
-            while self.it < cfg.iterations:
-                t0 = time.perf_counter()
-                batch = nxt.result()
-                if self.it + 2 <= cfg.iterations:
-                    nxt = pool.submit(self.load_batch, self.it + 2)
-                self._iterate(batch, t0, progress)
+        """Run (or resume) to cfg.iterations, the next batches loading while the network
+        trains (`batches`)."""
+        batches = self.batches(self.it + 1)
+        while self.it < self.cfg.iterations:
+            t0 = time.perf_counter()
+            self._iterate(next(batches), t0, progress)
+        batches.close()
+
+    def batches(self, first: int) -> Iterator[RoiBatch]:
+        """Iterations first.. cfg.iterations' batches in order: loaded one ahead on a thread
+        (image decoding and torch release the GIL), or, with cfg.loader_workers, in that many
+        processes (-1: the cores less one) by a torch DataLoader."""
+        n = self.cfg.loader_workers
+        n = max(1, (os.cpu_count() or 2) - 1) if n < 0 else n
+        last = self.cfg.iterations
+        if n == 0:
+            with ThreadPoolExecutor(1, thread_name_prefix="sgpose-loader") as pool:
+                nxt = pool.submit(self.load_batch, first)
+                for it in range(first, last + 1):
+                    batch = nxt.result()
+                    if it + 1 <= last:
+                        nxt = pool.submit(self.load_batch, it + 1)
+                    yield batch
+            return
+        loader = torch.utils.data.DataLoader(_Iterations(self, first, last), batch_size=None,
+                                             num_workers=n, pin_memory=self.dev.type == "cuda")
+        yield from loader
 
     def _iterate(self, batch: RoiBatch, t0: float, progress: Callable[[dict], None] | None
                  ) -> None:
@@ -199,9 +250,24 @@ class PoseTraining:
         self.it = it
         rec["time_s"] = self.elapsed
         self.log.append(rec)
-        if it % cfg.val_every == 0 or it == cfg.iterations:
+        main = distributed.is_main()
+        if main and (it % cfg.val_every == 0 or it == cfg.iterations):
             self.val_log.append(self.validate())
-        if progress:
+        if progress and main:
             progress(rec)
         if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
             self.save()
+
+
+class _Iterations(torch.utils.data.Dataset):
+    """Iterations first..last of a training run as a map-style dataset of whole batches (what
+    the DataLoader's worker processes load)."""
+
+    def __init__(self, training: PoseTraining, first: int, last: int):
+        self.training, self.first, self.n = training, first, max(0, last - first + 1)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> RoiBatch:
+        return self.training.load_batch(self.first + i)

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sgpose_cli import torch_files
+from sgpose_cli import devices, torch_files
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View
 
@@ -27,7 +27,7 @@ def ckpt_path(out_dir: Path) -> Path:
 
 def config_hash(cfg: ReconConfig) -> str:
     """Short sha256 of the config's canonical JSON."""
-    return hashlib.sha256(json.dumps(dataclasses.asdict(cfg), sort_keys=True,
+    return hashlib.sha256(json.dumps(devices.hashed(dataclasses.asdict(cfg)), sort_keys=True,
                                      default=str).encode()).hexdigest()[:16]
 
 

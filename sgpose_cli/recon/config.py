@@ -197,6 +197,9 @@ class ReconConfig:
     """Iterations between checkpoints (an interrupted run resumes from the last)."""
     log_every: int = 10
     """Iterations between training-log records."""
+    device: str = ""
+    """auto, cpu, cuda or cuda:N (empty: $SGPOSE_DEVICE, else auto); CUDA renders the
+    iterations with the PyTorch rasterizer."""
     data: DataConfig = field(default_factory=DataConfig)
     """Training crops."""
     seeding: SeedingConfig = field(default_factory=SeedingConfig)

@@ -23,7 +23,7 @@ def ssim_map(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     # the 5 local moments of the 3 channels in one grouped conv; the window is separable, so a
     # row pass and a column pass (22 taps) equal the 11x11 window (121 taps) with zero padding
     z = torch.cat([x, y, x * x, y * y, x * y], 0)[None]
-    g = _window(dtype=a.dtype)
+    g = _window(dtype=a.dtype).to(a.device)
     c = z.shape[1]
     z = F.conv2d(z, g.view(1, 1, 1, -1).expand(c, 1, 1, -1), padding=(0, 5), groups=c)
     z = F.conv2d(z, g.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(5, 0), groups=c)

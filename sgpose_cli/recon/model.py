@@ -112,18 +112,28 @@ class Surfels:
     def append(self, new: dict[str, torch.Tensor]) -> None:
         """Add surfels (their moments start at zero)."""
         self._replace(lambda name, x: torch.cat([x, new[name]]),
-                      lambda s: torch.cat([s, torch.zeros((len(new["means"]),) + s.shape[1:])]))
+                      lambda s: torch.cat([s, s.new_zeros((len(new["means"]),) + s.shape[1:])]))
         k = len(new["means"])
-        self.grad_acc = torch.cat([self.grad_acc, torch.zeros(k)])
-        self.grad_cnt = torch.cat([self.grad_cnt, torch.zeros(k)])
-        self.max_radii = torch.cat([self.max_radii, torch.zeros(k)])
+        self.grad_acc = torch.cat([self.grad_acc, self.grad_acc.new_zeros(k)])
+        self.grad_cnt = torch.cat([self.grad_cnt, self.grad_cnt.new_zeros(k)])
+        self.max_radii = torch.cat([self.max_radii, self.max_radii.new_zeros(k)])
+
+    def to(self, device: torch.device | str) -> "Surfels":
+        """Move the parameters, their Adam moments and the statistics to device (in place)."""
+        dev = torch.device(device)
+        if self.p["means"].device == dev:
+            return self
+        self._replace(lambda name, x: x.to(dev), lambda s: s.to(dev))
+        self.grad_acc, self.grad_cnt = self.grad_acc.to(dev), self.grad_cnt.to(dev)
+        self.max_radii = self.max_radii.to(dev)
+        return self
 
     # -- adaptive density ------------------------------------------------------------------
     def add_stats(self, means2d_grad: torch.Tensor, radii: torch.Tensor, width: int,
                   height: int) -> None:
         """Accumulate the screen-space gradient norm (in 2DGS's NDC units) of visible surfels."""
         vis = radii > 0
-        g = means2d_grad * torch.tensor([width / 2.0, height / 2.0])
+        g = means2d_grad * torch.tensor([width / 2.0, height / 2.0], device=means2d_grad.device)
         self.grad_acc[vis] += g[vis].norm(dim=-1)
         self.grad_cnt[vis] += 1
         self.max_radii[vis] = torch.maximum(self.max_radii[vis], radii[vis].float())
@@ -214,10 +224,10 @@ class Surfels:
         s = 1000.0 if units == "mm" else 1.0
         q = self.p["quats"].detach()
         q = q / q.norm(dim=-1, keepdim=True)
-        return SplatModel(means=self.p["means"].detach().numpy() * s, quats=q.numpy(),
-                          scales=self.scales.detach().numpy() * s,
-                          opacities=self.opacity.detach().numpy(),
-                          sh=self.sh(self.cfg.optim.sh_degree).detach().numpy(), units=units)
+        np_ = lambda x: x.detach().cpu().numpy()  # noqa: E731
+        return SplatModel(means=np_(self.p["means"]) * s, quats=np_(q),
+                          scales=np_(self.scales) * s, opacities=np_(self.opacity),
+                          sh=np_(self.sh(self.cfg.optim.sh_degree)), units=units)
 
     def state_dict(self) -> dict:
         return {"p": {k: v.detach().clone() for k, v in self.p.items()},

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import torch
 
 from sgpose_cli.recon.config import ReconConfig
 from sgpose_cli.recon.data import View, load_view
@@ -58,7 +59,8 @@ def write_metrics(out_dir: Path, metrics: dict) -> None:
 
 def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig,
                 progress: Callable[[dict], None] | None = None,
-                ply_sh_degree: int | None = 3) -> ReconResult:
+                ply_sh_degree: int | None = 3, device: torch.device | str = "cpu"
+                ) -> ReconResult:
     """Train one object from a views document; write the splat PLYs (mm; SH zero-padded to
     ply_sh_degree, None = the trained bands only), metrics.json, config.toml,
     train_curve.png, views.png and turntable.gif into out_dir."""
@@ -69,7 +71,7 @@ def reconstruct(doc: dict, out_dir: Path, cfg: ReconConfig,
     if cfg.seeding.init == "sfm":
         from sgpose_cli.recon.sfm import sfm_points
         seed_points = lambda: sfm_points(doc, root)   # noqa: E731 - only run without a ckpt
-    tr = Trainer(views, cfg, ckpt_dir=out_dir / "ckpt", seed_points=seed_points)
+    tr = Trainer(views, cfg, ckpt_dir=out_dir / "ckpt", seed_points=seed_points, device=device)
     resumed_at = tr.it
     tr.train(progress)
     splat = tr.model.to_splat("mm")

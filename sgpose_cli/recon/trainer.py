@@ -1,6 +1,8 @@
 """The SGPose training loop: one iteration renders a given (or, after the warp milestone, a
 synthetic) view, takes the loss of `objective.py`, steps Adam, and runs the passes that
-`schedule.due` names; checkpoints (`checkpoint.py`) make an interrupted run resume bit for bit."""
+`schedule.due` names; checkpoints (`checkpoint.py`) make an interrupted run resume bit for bit.
+On a CUDA device the iterations render with the PyTorch rasterizer there; the passes (densify,
+prune, warp: every 100 iterations or more) run on the CPU copy, as on a CPU run."""
 
 from __future__ import annotations
 
@@ -36,11 +38,14 @@ class Trainer:
     """The state of one object's reconstruction: model, views, iteration, log and events."""
 
     def __init__(self, views: list[View], cfg: ReconConfig, ckpt_dir: Path | None = None,
-                 seed_points: Callable[[], np.ndarray] | None = None):
+                 seed_points: Callable[[], np.ndarray] | None = None,
+                 device: torch.device | str = "cpu", backend: str = "auto"):
         """Resume from ckpt_dir's checkpoint of this config, or start from `seed_points()`
         (m, object frame; default: the paper's random points in the box carved from the
-        masks)."""
+        masks). The iterations run on device with the rasterizer backend (auto: numba for
+        the CPU, torch for CUDA)."""
         self.views, self.cfg = views, cfg
+        self.dev, self.backend = torch.device(device), backend
         self.ckpt = None if ckpt_dir is None else Path(ckpt_dir) / checkpoint.CKPT_NAME
         self.lo, self.hi = carve_box(views, cfg.seeding.carve_grid, cfg.seeding.carve_margin)
         self.size = float(np.linalg.norm(self.hi - self.lo))      # object scale (m)
@@ -80,15 +85,17 @@ class Trainer:
         use_warp = schedule.uses_warp(cfg, it, bool(self.warp_views), rng)
         view = (self.warp_views[rng.integers(len(self.warp_views))] if use_warp
                 else self.views[rng.integers(len(self.views))])
-        md = torch.zeros(len(m), 2, requires_grad=True)
+        m.to(self.dev)
+        md = torch.zeros(len(m), 2, requires_grad=True, device=self.dev)
         # Outside the mask the target shows a random colour each iteration (the render uses the
         # same background): alpha must then follow the mask even where the object is as dark as
         # a black background would be.
         bg = (tensor(rng.random(3)) if cfg.loss.random_background and not use_warp
-              else tensor(np.zeros(3)))
-        out = render(m, view, self.degree(it), means2d=md, background=bg)
-        tgt = tensor(view.image) + (1.0 - tensor(view.mask))[..., None] * bg
-        loss, terms = step_loss(out, tgt, tensor(view.mask), tensor(view.ignore), use_warp,
+              else tensor(np.zeros(3))).to(self.dev)
+        out = render(m, view, self.degree(it), means2d=md, background=bg, backend=self.backend)
+        mask = tensor(view.mask).to(self.dev)
+        tgt = tensor(view.image).to(self.dev) + (1.0 - mask)[..., None] * bg
+        loss, terms = step_loss(out, tgt, mask, tensor(view.ignore).to(self.dev), use_warp,
                                 cfg, it)
         m.opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -98,12 +105,12 @@ class Trainer:
         m.opt.step()
         rec = {"it": it, "loss": float(loss.detach()), "warp": use_warp, "surfels": len(m), **terms}
         if not use_warp:
-            rec["psnr"] = losses.psnr(out["rgb"].detach(), tgt, torch.as_tensor(view.mask))
+            rec["psnr"] = losses.psnr(out["rgb"].detach(), tgt, mask > 0.5)
         return rec
 
     def run_pass(self, name: str, it: int) -> None:
         """Run one scheduled pass after iteration `it` and record it in the events."""
-        cfg, m, views = self.cfg, self.model, self.views
+        cfg, m, views = self.cfg, self.model.to("cpu"), self.views
         ev: dict = {}
         if name == "densify":
             gen = torch.Generator().manual_seed(cfg.seed * 1000003 + it)
@@ -151,3 +158,4 @@ class Trainer:
                     self.run_pass(name, it)
             if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
                 self.save()
+        self.model.to("cpu")     # what the caller writes and scores

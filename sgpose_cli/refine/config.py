@@ -66,6 +66,8 @@ class RefineConfig:
     """Correspondences farther than this are dropped (mm)."""
     threads: int = 2
     """torch threads."""
+    device: str = ""
+    """auto, cpu, cuda or cuda:N (empty: $SGPOSE_DEVICE, else auto) of the renders."""
 
     def problems(self) -> list[tuple[str, str]]:
         """(key, message) for values the refiner cannot use."""

@@ -1,8 +1,10 @@
 """The object Gaussian rendered into a refinement ROI: surfels as tensors once per object, then
-`rasterize_surfels` forward only (the numba path) at a pose and ROI camera."""
+`rasterize_surfels` forward only at a pose and ROI camera (the numba path for CPU tensors, the
+PyTorch one on CUDA)."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -43,6 +45,12 @@ class SurfelTensors:
         """Nearest-neighbour tree of the opaque centres (model frame, m)."""
         return cKDTree(self.opaque)
 
+    def to(self, device: torch.device | str) -> SurfelTensors:
+        """The same object with its surfel tensors on device (renders follow them)."""
+        mv = {k: getattr(self, k).to(device) for k in ("means", "quats", "scales", "opacities",
+                                                       "sh")}
+        return dataclasses.replace(self, **mv)
+
     @staticmethod
     def of(obj: ObjectGaussian, n_points: int = 400) -> SurfelTensors:
         """The tensors of an object (a fixed, evenly strided sample for its box)."""
@@ -61,9 +69,9 @@ def render_roi(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarray, si
     m, 0 where none) of the object at pose (R, t m) seen by the size x size camera K."""
     out = rasterize_surfels(s.means, s.quats, s.scales, s.opacities, s.sh, _f32(K), _f32(R),
                             _f32(t), size, size, sh_degree=s.degree)
-    return {"rgb": out["rgb"].numpy().astype(np.float64),
-            "alpha": out["alpha"].numpy().astype(np.float64),
-            "depth": out["depth_median"].numpy().astype(np.float64)}
+    return {"rgb": out["rgb"].cpu().numpy().astype(np.float64),
+            "alpha": out["alpha"].cpu().numpy().astype(np.float64),
+            "depth": out["depth_median"].cpu().numpy().astype(np.float64)}
 
 
 REFERENCE_MAX_SIDE = 192

@@ -58,9 +58,9 @@ def rasterize_surfels(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     """
     dt = means.dtype
     dev = means.device
-    K = K.to(dt)
-    R = R.to(dt)
-    t = t.to(dt).reshape(3)
+    K = K.to(dev, dt)              # the camera follows the surfels' device (CPU or CUDA)
+    R = R.to(dev, dt)
+    t = t.to(dev, dt).reshape(3)
     P = project(means, quats, scales, opacities, colors, K, R, t, width, height,
                 sh_degree=sh_degree, near=near, means2d=means2d)
     if backend == "auto":
@@ -79,7 +79,7 @@ def rasterize_surfels(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     else:
         raise ValueError(f"unknown rasterizer backend {backend!r}")
     bg = (torch.zeros(3, dtype=dt, device=dev) if background is None
-          else background.to(dt).reshape(3))
+          else background.to(dev, dt).reshape(3))
     A = maps["A"]
     rgb = maps["C"] + (1.0 - A).unsqueeze(-1) * bg
     depth_exp = torch.nan_to_num(maps["D"] / A, nan=0.0, posinf=0.0, neginf=0.0)

@@ -11,7 +11,9 @@ so an interrupted or broken unit has none and runs again (the pattern of make's 
 DVC's stage locks). While a unit runs, its process holds an advisory lock
 (`<unit>.lock`, fcntl.flock) beside the marker: a second process on the same unit waits or
 stops, instead of doing the same work over the first one's files. A unit sweeps the stale
-temporaries of its own outputs (left by a killed run) before it starts.
+temporaries of its own outputs (left by a killed run) before it starts. With an executor
+(`steps.executor`), the units to do run first in worker processes or Ray tasks, each one a
+shard of the same command; the engine then reports them from their markers.
 """
 
 from __future__ import annotations
@@ -109,8 +111,10 @@ class StepEngine:
 
     def __init__(self, workspace: Path, step: str, force: bool = False, dry_run: bool = False,
                  checksum: bool = False, wait: bool = False,
-                 log: Callable[[str], None] | None = None, shard: tuple[int, int] = (0, 1)):
+                 log: Callable[[str], None] | None = None, shard: tuple[int, int] = (0, 1),
+                 executor: Any = None):
         self.shard = shard
+        self.executor = executor   # steps.executor.ShardExecutor: run the units in workers
         self.workspace = Path(workspace)
         self.step = step
         self.force = force
@@ -195,12 +199,15 @@ class StepEngine:
         reports."""
         results = []
         k, n = self.shard
+        handed = self._hand_out(units)
         for i, unit in enumerate(units):
             if i % n != k:
                 results.append(UnitResult(unit.name, "skipped", SHARD_SKIP))
                 continue
             state, reason = self.check(unit)
-            if state == "done" and not self.force:
+            if unit.name in handed and state == "done":
+                res = self._worker_result(unit)
+            elif state == "done" and not self.force:
                 res = UnitResult(unit.name, "skipped", "up to date")
             elif self.dry_run:
                 why = "forced" if state == "done" else reason
@@ -213,6 +220,22 @@ class StepEngine:
             if on_unit:
                 on_unit(res)
         return results
+
+    def _hand_out(self, units: list[Unit]) -> set[str]:
+        """With an executor, run this shard's units to do in its workers; the names handed."""
+        if self.executor is None or self.dry_run:
+            return set()
+        todo = [u.name for u in self.mine(units) if self.force or self.check(u)[0] != "done"]
+        if not self.executor.wants(len(todo)):
+            return set()
+        self.executor(self.shard, len(todo))
+        return set(todo)
+
+    def _worker_result(self, unit: Unit) -> UnitResult:
+        """The result of a unit that a worker made, from its marker."""
+        m = read_marker(self.marker_path(unit.name)) or {}
+        return UnitResult(unit.name, "done", "by a worker", m.get("info") or {},
+                          float(m.get("elapsed_s") or 0.0))
 
     def _run_locked(self, unit: Unit, reason: str) -> UnitResult:
         """Run one unit under its lock: sweep, run, check the outputs, write the marker."""
@@ -236,10 +259,11 @@ class StepEngine:
                 raise OutputCheckError(f"{self.step} {unit.name}: {problems[0]} (no done-marker "
                                        "written)")
             elapsed = time.time() - t0
-            self._write_marker(unit, started, info)
+            self._write_marker(unit, started, info, elapsed)
         return UnitResult(unit.name, "done", reason or "forced", info, elapsed)
 
-    def _write_marker(self, unit: Unit, started: str, info: dict[str, Any]) -> None:
+    def _write_marker(self, unit: Unit, started: str, info: dict[str, Any], elapsed: float
+                      ) -> None:
         params = self._params(unit)
         marker = {
             "step": self.step, "unit": unit.name, "sgpose_version": __version__,
@@ -248,7 +272,7 @@ class StepEngine:
             "outputs": [_rel(p, self.workspace) for p in unit.outputs],
             "output_fingerprints": output_fingerprints(unit.outputs, self.workspace),
             "started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-            "seed": unit.seed, "info": info,
+            "seed": unit.seed, "info": info, "elapsed_s": round(elapsed, 3),
         }
         atomic_write_text(self.marker_path(unit.name),
                           json.dumps(marker, indent=1, sort_keys=True, default=str))
