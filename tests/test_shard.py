@@ -42,15 +42,22 @@ def _files(ws: Path) -> dict:
             for p in (ws / d).rglob("*") if p.is_file()}
 
 
-def test_two_shards_write_what_one_run_writes(run_cli, recon_ws, tmp_path):
+def _reference_and_empty(run_cli, recon_ws, tmp_path, name: str) -> tuple[list, list]:
+    """Two copies of recon_ws without training data: the first rendered by one plain
+    render-occluded run (6 images, 3 units), the second (tmp_path/name) left to the test."""
     wss = []
-    for name in ("one", "two"):
-        ws = tmp_path / name
+    for n in ("one", name):
+        ws = tmp_path / n
         shutil.copytree(recon_ws, ws, ignore=shutil.ignore_patterns("train_pbr", "xyz_crop",
                                                                     "bop"))
         wss.append(ws)
     args = ["render-occluded", "--obj", "mug,block", "--n", "6", "--chunk-size", "2"]
     assert run_cli("-w", wss[0], *args).code == 0
+    return wss, args
+
+
+def test_two_shards_write_what_one_run_writes(run_cli, recon_ws, tmp_path):
+    wss, args = _reference_and_empty(run_cli, recon_ws, tmp_path, "two")
     res = run_cli("-w", wss[1], *args, "--shard", "1/2", "--json")
     assert res.code == 0, res.err
     assert [u["status"] for u in res.json()["units"]] == ["skipped", "done", "skipped"]
@@ -78,14 +85,7 @@ def test_worker_argv_and_inner_shards():
 
 
 def test_workers_write_what_one_process_writes(run_cli, recon_ws, tmp_path):
-    wss = []
-    for name in ("one", "workers"):
-        ws = tmp_path / name
-        shutil.copytree(recon_ws, ws, ignore=shutil.ignore_patterns("train_pbr", "xyz_crop",
-                                                                    "bop"))
-        wss.append(ws)
-    args = ["render-occluded", "--obj", "mug,block", "--n", "6", "--chunk-size", "2"]
-    assert run_cli("-w", wss[0], *args).code == 0
+    wss, args = _reference_and_empty(run_cli, recon_ws, tmp_path, "workers")
     res = run_cli("-w", wss[1], *args, "--workers", "2", "--json")
     assert res.code == 0, res.err
     doc = res.json()
@@ -114,14 +114,7 @@ def test_a_failing_worker_fails_the_step_with_its_exit_code(tmp_path):
 def test_ray_tasks_write_what_one_process_writes(run_cli, recon_ws, tmp_path):
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'sgpose[ray]')")
     import ray
-    wss = []
-    for name in ("one", "ray"):
-        ws = tmp_path / name
-        shutil.copytree(recon_ws, ws, ignore=shutil.ignore_patterns("train_pbr", "xyz_crop",
-                                                                    "bop"))
-        wss.append(ws)
-    args = ["render-occluded", "--obj", "mug,block", "--n", "6", "--chunk-size", "2"]
-    assert run_cli("-w", wss[0], *args).code == 0
+    wss, args = _reference_and_empty(run_cli, recon_ws, tmp_path, "ray")
     try:
         res = run_cli("-w", wss[1], *args, "--executor", "ray", "--json")
     finally:
