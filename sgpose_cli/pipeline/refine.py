@@ -198,7 +198,7 @@ def run_refine(ctx: StepContext, dataset: Path, results: Path, split: str = "tes
         def run() -> dict:
             rows = refine_scene(ctx, ds, split, scenes[sc], mine, objects, source, depth, cfg)
             atomic_write_text(part, format_results(rows))
-            return {"estimates": len(rows)}
+            return {"estimates": len(rows), "device": cfg.device}
         return Unit(f"{Path(name).stem}-{sc:06d}", {**params, "scene": sc}, inputs, [part],
                     run=run)
 
