@@ -106,3 +106,29 @@ def test_pnp_ransac_recovers_a_pose_from_noiseless_correspondences():
     Rp, tp, n = pg.pnp_ransac(X, uv, K)
     ang = np.degrees(np.arccos(np.clip((np.trace(Rp.T @ R) - 1) / 2, -1, 1)))
     assert n >= 260 and np.linalg.norm(tp - t) * 1000 < 1.0 and ang < 0.1
+
+
+def test_a_crop_of_the_roi_window_equals_the_crop_of_the_whole_image():
+    """The loader crops ROIs from `roi_window`'s part of each image only: bit for bit the
+    same ROI as from the whole image, bilinear and nearest, inside, across and outside the
+    border; and the XYZ map of a window is that window of the full map."""
+    from sgpose_cli.bop import xyz_crop
+    rng = np.random.default_rng(0)
+    H, W = 120, 160
+    img = rng.random((H, W, 3)).astype(np.float32)
+    lab = rng.integers(0, 5, (H, W)).astype(np.uint8)
+    for _ in range(300):
+        c = rng.uniform([-30, -30], [W + 30, H + 30])
+        s = float(rng.uniform(8, 200))
+        x0, y0, x1, y1 = groi.roi_window(c, s, W, H)
+        assert 0 <= x0 < x1 <= W and 0 <= y0 < y1 <= H
+        cw = c - np.array([x0, y0], float)
+        assert np.array_equal(groi.crop(img[y0:y1, x0:x1], cw, s, 64), groi.crop(img, c, s, 64))
+        assert np.array_equal(groi.crop(lab[y0:y1, x0:x1], cw, s, 16, nearest=True),
+                              groi.crop(lab, c, s, 16, nearest=True))
+    crop = {"xyz_crop": rng.random((30, 40, 3)).astype(np.float16), "xyxy": [50, 20, 89, 49]}
+    full = xyz_crop.full_map(crop, H, W)
+    for x0, y0, x1, y1 in ((0, 0, W, H), (60, 25, 70, 40), (0, 0, 55, 22), (100, 60, 160, 120),
+                           (85, 45, 130, 90)):
+        win = xyz_crop.full_map(crop, y1 - y0, x1 - x0, origin=(x0, y0))
+        assert np.array_equal(win, full[y0:y1, x0:x1])

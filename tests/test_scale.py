@@ -172,3 +172,17 @@ def test_reconstruction_on_the_torch_rasterizer_matches_the_numba_path(example_r
     assert sb["heldout_psnr"] == pytest.approx(sa["heldout_psnr"], abs=0.5), (sa, sb)
     assert sb["heldout_mask_iou"] == pytest.approx(sa["heldout_mask_iou"], abs=0.03)
     assert tb.model.p["means"].device.type == "cpu"
+
+
+def test_fused_adamw_follows_the_per_tensor_loop(example_export, tmp_path):
+    """The fused AdamW of training against torch's per-tensor one on a tiny run: the same
+    losses within float tolerance."""
+    root = example_export / "bop/example"
+    a = PoseTraining(root, tmp_path / "a", _cfg(iterations=8), [1, 2])
+    a.train()
+    b = PoseTraining(root, tmp_path / "b", _cfg(iterations=8), [1, 2])
+    b.opt = torch.optim.AdamW(b.net.parameters(), lr=b.cfg.lr, weight_decay=b.cfg.weight_decay,
+                              foreach=False)
+    b.train()
+    for x, y in zip(a.log, b.log):
+        assert y["loss"] == pytest.approx(x["loss"], rel=1e-4), (x["it"], x["loss"], y["loss"])

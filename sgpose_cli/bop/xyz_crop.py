@@ -46,9 +46,16 @@ def load(path: Path) -> dict:
     return crop
 
 
-def full_map(crop: dict, height: int, width: int, scale: float = 1.0) -> np.ndarray:
-    """(H,W,3) float32 XYZ map of a crop, times scale (1: metres, 1000: mm), zero outside it."""
+def full_map(crop: dict, height: int, width: int, scale: float = 1.0,
+             origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """(H,W,3) float32 XYZ map of a crop, times scale (1: metres, 1000: mm), zero outside it;
+    the map's pixel (0, 0) is the image's pixel origin (x, y): a window of the full map."""
     out = np.zeros((height, width, 3), np.float32)
-    x1, y1, x2, y2 = crop["xyxy"]
-    out[y1:y2 + 1, x1:x2 + 1] = crop["xyz_crop"].astype(np.float32) * scale
+    x1, y1, x2, y2 = (int(v) for v in crop["xyxy"])
+    ox, oy = origin
+    a, b = max(x1, ox), max(y1, oy)                      # the crop inside the window
+    c, d = min(x2 + 1, ox + width), min(y2 + 1, oy + height)
+    if c > a and d > b:
+        out[b - oy:d - oy, a - ox:c - ox] = \
+            crop["xyz_crop"][b - y1:d - y1, a - x1:c - x1].astype(np.float32) * scale
     return out

@@ -78,6 +78,20 @@ def resize_matrix(x0: int, y0: int, s: float) -> np.ndarray:
     return np.array([[s, 0.0, s * (0.5 - x0) - 0.5], [0.0, s, s * (0.5 - y0) - 0.5]])
 
 
+def roi_window(center: np.ndarray, scale: float, width: int, height: int
+               ) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1), end exclusive: the part of a width x height image that `crop` at
+    (centre, scale) reads (the square with 2 px to spare for bilinear taps), clipped to the
+    image and never empty. `crop(a[y0:y1, x0:x1], center - (x0, y0), ...)` equals
+    `crop(a, center, ...)`, so a loader decodes, converts and pastes only that part."""
+    half = 0.5 * scale
+    x0 = int(np.clip(np.floor(center[0] - half) - 2, 0, width - 1))
+    y0 = int(np.clip(np.floor(center[1] - half) - 2, 0, height - 1))
+    x1 = int(np.clip(np.ceil(center[0] + half) + 3, x0 + 1, width))
+    y1 = int(np.clip(np.ceil(center[1] + half) + 3, y0 + 1, height))
+    return x0, y0, x1, y1
+
+
 def crop(img: np.ndarray, center: np.ndarray, scale: float, out_size: int,
          nearest: bool = False) -> np.ndarray:
     """The out_size ROI of an image, mask or XYZ map at (centre, scale) px, zero outside the

@@ -62,8 +62,11 @@ class PoseConfig:
     """torch threads."""
     device: str = ""
     """auto, cpu, cuda or cuda:N (empty: $SGPOSE_DEVICE, else auto); bf16 autocast on CUDA."""
-    loader_workers: int = 0
-    """Processes that load batches ahead (0: one loader thread; -1: the cores less one)."""
+    loader_workers: int = 2
+    """Processes that load batches ahead (0: one loader thread; -1: the cores less one). On
+    the CPU they run at the lowest priority (nice 19), so they fill the cycles the training
+    threads leave idle instead of taking theirs (2 cores: 242 against 288 ms per lite
+    iteration with the thread, `benchmarks/bench_train.py`)."""
 
     def problems(self) -> list[tuple[str, str]]:
         """(key, message) for values training cannot use."""
@@ -86,7 +89,7 @@ class PoseConfig:
 PRESETS: dict[str, dict] = {
     "tiny": {"preset": "tiny", "in_res": 64, "widths": (16, 32, 64, 128), "head_ch": 16,
              "pnp_ch": 16, "fc": (64, 32), "regions": 8, "batch": 4, "iterations": 20,
-             "warmup": 2, "val_every": 10, "checkpoint_every": 10},
+             "warmup": 2, "val_every": 10, "checkpoint_every": 10, "loader_workers": 0},
     "lite": {},
     "full": {"preset": "full", "in_res": 256, "widths": (64, 128, 256, 512), "head_ch": 256,
              "pnp_ch": 128, "fc": (1024, 256), "regions": 64, "batch": 36, "iterations": 40000,

@@ -126,17 +126,19 @@ def coord2d(w: int, h: int) -> np.ndarray:
 
 
 def colour_augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Brightness, contrast, saturation, channel gains, blur and noise (float [0,1] RGB)."""
+    """Brightness, contrast, saturation, channel gains, blur and noise (float [0,1] RGB), in
+    float32 throughout (the draws are float64: each is cast once)."""
     import cv2
-    x = img * rng.uniform(0.6, 1.4) * rng.uniform(0.8, 1.2, 3)
-    m = x.mean()
-    x = (x - m) * rng.uniform(0.6, 1.4) + m
-    g = x.mean(-1, keepdims=True)
-    x = (x - g) * rng.uniform(0.5, 1.5) + g
+    f32 = np.float32
+    x = img.astype(f32) * f32(rng.uniform(0.6, 1.4)) * rng.uniform(0.8, 1.2, 3).astype(f32)
+    m = x.mean(dtype=f32)
+    x = (x - m) * f32(rng.uniform(0.6, 1.4)) + m
+    g = x.mean(-1, keepdims=True, dtype=f32)
+    x = (x - g) * f32(rng.uniform(0.5, 1.5)) + g
     if rng.random() < 0.3:
-        x = cv2.GaussianBlur(x.astype(np.float32), (0, 0), rng.uniform(0.3, 1.2))
-    x = x + rng.normal(0, rng.uniform(0, 0.04), x.shape)
-    return np.clip(x, 0, 1).astype(np.float32)
+        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.2))
+    x += rng.normal(0, rng.uniform(0, 0.04), x.shape).astype(f32)
+    return np.clip(x, 0, 1, out=x)
 
 
 A = TypeVar("A", np.ndarray, torch.Tensor)
@@ -203,42 +205,52 @@ class RoiDataset:
         self.root, self.items, self.models = Path(root), instances, models
         self.classes, self.in_res, self.out_res = classes, in_res, in_res // 4
         self.aug, self.bg_prob, self.colour_prob = aug, bg_prob, colour_prob
+        self.bop = io.BopDataset(self.root, must_exist=False)
 
     def __len__(self) -> int:
         return len(self.items)
 
     def sample(self, i: int, rng: np.random.Generator | None) -> RoiBatch[np.ndarray]:
-        """One ROI's inputs and targets (numpy, no batch axis)."""
+        """One ROI's inputs and targets (numpy, no batch axis). Only the image window the ROI
+        reads (`geometry.roi.roi_window`) is converted and pasted: the same crops as from
+        the whole image, at a fraction of the work."""
         it = self.items[i]
-        ds = io.BopDataset(self.root, must_exist=False)
-        img = io.read_image(ds.rgb_path(it.split, it.scene, it.im_id)).astype(np.float32) / 255.0
-        h, w = img.shape[:2]
-        vis = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id, visib=True))
-        full = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id))
-        xyz = xyz_crop.full_map(xyz_crop.load(ds.xyz_crop_path(it.split, it.scene, it.im_id,
-                                                                it.gt_id)), h, w)
+        ds = self.bop
+        img8 = io.read_image(ds.rgb_path(it.split, it.scene, it.im_id))
+        h, w = img8.shape[:2]
         box = clip_xywh(it.bbox_obj, w, h)                   # amodal, clipped to the image
         c, s = pg.roi_box(box, (w, h), rng if self.aug else None)
+        x0, y0, x1, y1 = groi.roi_window(c, s, w, h)
+        cw = c - np.array([x0, y0], float)                   # the ROI centre in the window
+        img = img8[y0:y1, x0:x1].astype(np.float32) / 255.0
+        vis = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id,
+                                        visib=True))[y0:y1, x0:x1]
+        full = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id))[y0:y1, x0:x1]
+        xyz = xyz_crop.full_map(xyz_crop.load(ds.xyz_crop_path(it.split, it.scene, it.im_id,
+                                                                it.gt_id)),
+                                y1 - y0, x1 - x0, origin=(x0, y0))
         m = self.models[it.obj_id]
         out_r = self.out_res
-        xyz_roi = groi.crop(xyz, c, s, out_r, nearest=True)
+        xyz_roi = groi.crop(xyz, cw, s, out_r, nearest=True)
         obj = np.abs(xyz_roi).sum(-1) > 0
-        d = np.linalg.norm(xyz_roi[..., None, :] - m.fps[None, None], axis=-1)
-        region = np.where(obj, np.argmin(d, -1) + 1, 0)
+        region = np.zeros(obj.shape, np.int64)
+        region[obj] = np.argmin(np.linalg.norm(xyz_roi[obj][:, None] - m.fps[None], axis=-1),
+                                -1) + 1
         ratio = out_r / s
-        roi = groi.crop(img, c, s, self.in_res)
+        roi = groi.crop(img, cw, s, self.in_res)
         if rng is not None and self.aug and rng.random() < self.bg_prob:   # at ROI size: cheap
-            fg = groi.crop(full.astype(np.uint8), c, s, self.in_res, nearest=True) > 0
+            fg = groi.crop(full.astype(np.uint8), cw, s, self.in_res, nearest=True) > 0
             bg = procedural(rng, self.in_res, self.in_res).astype(np.float32) / 255.0
             roi = np.where(fg[..., None], roi, bg)
         if rng is not None and self.aug and rng.random() < self.colour_prob:
             roi = colour_augment(roi, rng)
         return RoiBatch(
             roi=roi.transpose(2, 0, 1),
-            coord2d=groi.crop(coord2d(w, h), c, s, out_r, nearest=True).transpose(2, 0, 1),
+            coord2d=groi.crop(coord2d(w, h)[y0:y1, x0:x1], cw, s, out_r,
+                              nearest=True).transpose(2, 0, 1),
             cls=np.int64(self.classes.index(it.obj_id)),
-            gt_vis=(groi.crop(vis.astype(np.uint8), c, s, out_r, nearest=True) > 0) & obj,
-            gt_full=groi.crop(full.astype(np.uint8), c, s, out_r, nearest=True) > 0,
+            gt_vis=(groi.crop(vis.astype(np.uint8), cw, s, out_r, nearest=True) > 0) & obj,
+            gt_full=groi.crop(full.astype(np.uint8), cw, s, out_r, nearest=True) > 0,
             gt_xyz=np.where(obj[..., None], (xyz_roi - m.lo) / m.size, 0).transpose(2, 0, 1),
             gt_region=region.astype(np.int64), gt_R=it.R, gt_t=it.t,
             gt_site=pg.site_encode(it.t, it.K, c, np.maximum(box[2:], 1.0), ratio),

@@ -8,6 +8,7 @@ torchrun (`pose.distributed`)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -17,6 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable, Iterator
 
+import cv2
 import numpy as np
 import torch
 
@@ -82,6 +84,7 @@ class PoseTraining:
         self.dev = distributed.rank_device(torch.device(device))
         distributed.init(self.dev, cfg.batch)
         torch.set_num_threads(cfg.threads)
+        cv2.setNumThreads(1)    # the loader thread's cv2 calls: no pool beside torch's threads
         xyz_root = io.BopDataset(self.root).xyz_root("train_pbr")
         if not xyz_root.is_dir():
             raise InvalidInputError(xyz_root,
@@ -99,8 +102,9 @@ class PoseTraining:
             mk(self.val, False)
         torch.manual_seed(cfg.seed)
         self.net = GDRNet(net_shape(cfg, len(classes))).to(self.dev)
+        # fused: one kernel over every tensor (the per-tensor loop cost 14 ms of a 200 ms step)
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
-                                     weight_decay=cfg.weight_decay)
+                                     weight_decay=cfg.weight_decay, fused=True)
         self.it, self.elapsed, self.log, self.val_log = 0, 0.0, [], []
         self.ckpt = ckpt_file(self.out)
         self.set_aside: Path | None = None
@@ -235,8 +239,10 @@ class PoseTraining:
                         nxt = pool.submit(self.load_batch, it + 1)
                     yield batch
             return
+        init = functools.partial(_loader_init, nice=19 if self.dev.type == "cpu" else 0)
         loader = torch.utils.data.DataLoader(_Iterations(self, first, last), batch_size=None,
-                                             num_workers=n, pin_memory=self.dev.type == "cuda")
+                                             num_workers=n, pin_memory=self.dev.type == "cuda",
+                                             prefetch_factor=4, worker_init_fn=init)
         yield from loader
 
     def _iterate(self, batch: RoiBatch, t0: float, progress: Callable[[dict], None] | None
@@ -257,6 +263,13 @@ class PoseTraining:
             progress(rec)
         if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
             self.save()
+
+
+def _loader_init(worker: int, nice: int = 0) -> None:
+    """A loader process: one thread, at priority nice (19 beside CPU training)."""
+    if nice:
+        os.nice(nice)
+    torch.set_num_threads(1)
 
 
 class _Iterations(torch.utils.data.Dataset):

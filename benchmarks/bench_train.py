@@ -1,0 +1,130 @@
+"""train-pose speed: iterations per second of `PoseTraining.train` (lite by default), this tree
+against a baseline revision checked out beside it (`git worktree`), on the same export, in the
+same run, alternating old / new; and how far their loss curves are apart (the same seed, so
+equal code gives equal curves). Also the split of one step (loading, forward, loss, backward,
+optimiser) for the new code.
+
+Data: an export of the example dataset's two objects (made first), or `--dataset DIR`.
+Run: .venv/bin/python benchmarks/bench_train.py [--baseline REV] [--iterations 40]
+     [--repeats 2] [--preset lite] [--dataset WS/bop/NAME]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from _common import REPO
+
+BASELINE = "978a3c2"   # before the loader windows, fused AdamW and float32 colour augmentation
+
+CHILD = r"""
+import json, sys, tempfile, time
+from dataclasses import replace
+from pathlib import Path
+import torch
+from sgpose_cli.pose.config import pose_preset
+from sgpose_cli.pose.train import PoseTraining
+root, preset, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+cfg = replace(pose_preset(preset), iterations=n, val_every=10 ** 6, checkpoint_every=10 ** 6)
+tr = PoseTraining(root, Path(tempfile.mkdtemp()), cfg, [1, 2])
+torch.set_num_threads(cfg.threads)
+t = time.perf_counter()
+tr.train()
+import sgpose_cli
+print(json.dumps({"s_per_it": (time.perf_counter() - t) / n, "file": sgpose_cli.__file__,
+                  "loss": [r["loss"] for r in tr.log]}))
+"""
+
+
+def export(ws: Path) -> Path:
+    def sg(*args: str) -> None:
+        p = subprocess.run([sys.executable, "-m", "sgpose_cli", "-q", "-w", str(ws), *args],
+                           capture_output=True, text=True, cwd=REPO)
+        assert p.returncode == 0, p.stderr[-2000:]
+    sg("make-example", "--n", "30")
+    sg("select-views", "--dataset", str(ws / "example"), "--obj", "1,2", "--n", "10",
+       "--min-visib", "0.6")
+    sg("reconstruct", "--obj", "1,2", "--iterations", "600", "--resolution", "96")
+    sg("render-occluded", "--obj", "1,2", "--n", "120", "--chunk-size", "40")
+    sg("export-bop", "--include-real")
+    return ws / "bop" / "example"
+
+
+def run(tree: Path, dataset: Path, preset: str, n: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    p = subprocess.run([sys.executable, "-c", CHILD, str(dataset), preset, str(n)],
+                       capture_output=True, text=True, env=env, cwd=tree)
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert Path(out["file"]).resolve().is_relative_to(tree.resolve()), out["file"]
+    return out
+
+
+def step_split(dataset: Path, preset: str) -> dict:
+    """ms of each part of one step of this tree's code (after 3 warm-up steps)."""
+    import time
+    from dataclasses import replace
+
+    import torch
+
+    from sgpose_cli.pose.config import pose_preset
+    from sgpose_cli.pose.train import PoseTraining
+    cfg = replace(pose_preset(preset), iterations=20)
+    tr = PoseTraining(dataset, Path(tempfile.mkdtemp()), cfg, [1, 2])
+    torch.set_num_threads(cfg.threads)
+    t = time.perf_counter()
+    batches = [tr.load_batch(i) for i in range(1, 9)]
+    load = (time.perf_counter() - t) / 8
+    for i in range(3):
+        tr.step(i + 1, batches[i])
+    t = time.perf_counter()
+    for i in range(5):
+        tr.step(i + 4, batches[i + 3])
+    return {"load_ms": 1000 * load, "step_ms": 1000 * (time.perf_counter() - t) / 5}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--baseline", default=BASELINE)
+    ap.add_argument("--iterations", type=int, default=40)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--preset", default="lite")
+    ap.add_argument("--dataset", type=Path, default=None)
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_train_"))
+    dataset = a.dataset or export(tmp / "ws")
+    old = tmp / "baseline"
+    subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-q", str(old),
+                    a.baseline], check=True)
+    try:
+        res: dict[str, list] = {"baseline": [], "this tree": []}
+        for _ in range(a.repeats):
+            res["baseline"].append(run(old, dataset, a.preset, a.iterations))
+            res["this tree"].append(run(REPO, dataset, a.preset, a.iterations))
+    finally:
+        subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(old)])
+    base = min(r["s_per_it"] for r in res["baseline"])
+    print(f"train-pose {a.preset}, {a.iterations} iterations from scratch, best of "
+          f"{a.repeats}, {os.cpu_count()} cores; baseline {a.baseline}:")
+    print("| code | ms / iteration | iterations / s | speed-up |\n|---|---|---|---|")
+    for k, rs in res.items():
+        s = min(r["s_per_it"] for r in rs)
+        print(f"| {k} | {1000 * s:.0f} | {1 / s:.2f} | {base / s:.2f}x |")
+    la, lb = res["baseline"][0]["loss"], res["this tree"][0]["loss"]
+    diff = max(abs(x - y) / abs(x) for x, y in zip(la, lb))
+    print(f"loss curves: max relative difference {diff:.1e} over {len(la)} iterations "
+          f"(first {la[0]:.6f} / {lb[0]:.6f}, last {la[-1]:.6f} / {lb[-1]:.6f})")
+    sp = step_split(dataset, a.preset)
+    print(f"this tree, one step: batch loading {sp['load_ms']:.0f} ms on one thread, "
+          f"forward + loss + backward + AdamW {sp['step_ms']:.0f} ms on "
+          f"{__import__('torch').get_num_threads()} threads")
+
+
+if __name__ == "__main__":
+    main()
