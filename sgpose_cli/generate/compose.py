@@ -28,6 +28,7 @@ import torch
 from sgpose_cli.bop.gt_info import gt_info_from_counts
 from sgpose_cli.generate.layout import SceneSpec
 from sgpose_cli.generate.instance_masks import instance_masks
+from sgpose_cli.generate.shadows import Shadow, shade
 from sgpose_cli.geometry.camera import (backproject_pixels, bbox_from_mask, project_cam,
                                        xyxy_to_xywh)
 from sgpose_cli.geometry.roi import window_K
@@ -147,9 +148,10 @@ def _annotate(spec: SceneSpec, parts: list, out: dict, K: np.ndarray,
 
 def render_frame(spec: SceneSpec, objects: dict[int, ObjectGaussian], rng: np.random.Generator,
                  background: np.ndarray, light_jitter: float = 0.0, noise_sigma: float = 0.0,
-                 renderer: Callable = render_instances) -> Frame:
-    """Render one image of the scene over `background` (H,W,3 uint8); renderer: the
-    multi-instance pass (`splat.instances.render_instances`, or its reference to compare)."""
+                 renderer: Callable = render_instances, shadow: Shadow | None = None) -> Frame:
+    """Render one image of the scene over `background` (H,W,3 uint8), darkened by shadow
+    where one is given (`generate.shadows`); renderer: the multi-instance pass
+    (`splat.instances.render_instances`, or its reference to compare)."""
     t0 = time.perf_counter()
     K = np.asarray(spec.K, float)
     n_ann = len(spec.instances)
@@ -165,7 +167,10 @@ def render_frame(spec: SceneSpec, objects: dict[int, ObjectGaussian], rng: np.ra
     depth = np.where(out["alpha"] > MASK_ALPHA, out["depth"], 0.0).astype(np.float32)
     img = out["rgb"]                      # composited in place over the background
     img *= 255.0
-    img += (1.0 - out["alpha"][..., None]) * background.astype(np.float32)
+    behind = (1.0 - out["alpha"])[..., None] * background.astype(np.float32)
+    if shadow is not None:
+        behind *= shade(out["alpha"], shadow)[..., None]
+    img += behind
     if noise_sigma > 0:
         img += rng.normal(0, noise_sigma, img.shape)
     np.rint(img, out=img)

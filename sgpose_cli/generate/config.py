@@ -32,6 +32,11 @@ class GenerateConfig:
     """Brightness and colour gain per instance: 1 +- this, tinted."""
     noise_sigma: float = 0.0
     """Image noise (8-bit levels); augmentation belongs to training, so off."""
+    shadow_prob: float = 0.0
+    """Share of tabletop images with a cast shadow and contact shade on the background
+    (`generate/shadows.py`); 0 until an ablation says it helps."""
+    shadow_strength: float = 0.6
+    """Largest darkening of the background under a cast shadow, in [0, 1)."""
     supersample: int = 2
     """Render px per image px, area-averaged (`generate/supersample.py`): at 1 the rasterizer's
     low-pass widens each object by about a pixel on each side (5-7 % on the LM-O ape and cat)."""
@@ -50,6 +55,8 @@ class GenerateConfig:
                  ("distractors", self.distractors >= 0, ">= 0"),
                  ("light_jitter", 0 <= self.light_jitter < 1, "in [0, 1)"),
                  ("noise_sigma", self.noise_sigma >= 0, ">= 0"),
+                 ("shadow_prob", 0 <= self.shadow_prob <= 1, "in [0, 1]"),
+                 ("shadow_strength", 0 <= self.shadow_strength < 1, "in [0, 1)"),
                  ("supersample", 1 <= self.supersample <= 4, "1 to 4"),
                  ("depth_scale", self.depth_scale > 0, "> 0")]
         return rule_problems(self, rules)

@@ -18,6 +18,7 @@ from sgpose_cli.errors import InvalidInputError, UsageError
 from sgpose_cli.generate import layout
 from sgpose_cli.generate.compose import render_frame
 from sgpose_cli.generate.config import GenerateConfig
+from sgpose_cli.generate.shadows import draw_shadow
 from sgpose_cli.generate.supersample import supersampled
 from sgpose_cli.generate.writer import ChunkFiles, overlapped, write_frame, write_tables
 from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
@@ -109,8 +110,11 @@ def render_images(source: SceneSource, first: int, count: int, seed: tuple[int, 
             bg = source.background(rng, spec.width, spec.height)
             st["layout_s"] += t1 - t0
             st["background_s"] += time.perf_counter() - t1
+            shadow = (draw_shadow(np.random.default_rng([*seed, im_id, 1]), spec.height,
+                                  cfg.shadow_prob, cfg.shadow_strength)
+                      if cfg.layout == "tabletop" else None)
             frame = render_frame(spec, source.objects, rng, bg, cfg.light_jitter,
-                                 cfg.noise_sigma, renderer)
+                                 cfg.noise_sigma, renderer, shadow)
             submit(write, files, im_id, frame, spec)
             for k in ("render_s", "masks_s", "xyz_s"):
                 st[k] += frame.times[k]
