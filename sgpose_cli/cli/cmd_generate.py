@@ -25,7 +25,10 @@ from sgpose_cli.cli.common import (AppContext, ProgressBars, echo_info, explicit
               help="With --layout split: a BOP split (e.g. lm/train_pbr) whose poses and "
                    "cameras to copy.")
 @click.option("--backgrounds", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help="A folder of images to crop backgrounds from [default: procedural].")
+              help="A folder of images to crop backgrounds from, or `views`: crops of the "
+                   "reconstruction views around their annotated objects, for a view_bg_ratio "
+                   "share of the images (a folder named views: give its absolute path) "
+                   "[default: procedural].")
 @click.option("--distractors", type=click.IntRange(0), default=None,
               help="Procedural occluder shapes per tabletop image [default: 1].")
 @click.option("--chunk-size", type=click.IntRange(1), default=None,

@@ -32,6 +32,9 @@ class GenerateConfig:
     """Brightness and colour gain per instance: 1 +- this, tinted."""
     noise_sigma: float = 0.0
     """Image noise (8-bit levels); augmentation belongs to training, so off."""
+    view_bg_ratio: float = 0.5
+    """With `--backgrounds views`: the share of images whose background is a crop of a
+    reconstruction view around its objects (the others procedural)."""
     shadow_prob: float = 0.0
     """Share of tabletop images with a cast shadow and contact shade on the background
     (`generate/shadows.py`); 0 until an ablation says it helps."""
@@ -56,6 +59,7 @@ class GenerateConfig:
                  ("light_jitter", 0 <= self.light_jitter < 1, "in [0, 1)"),
                  ("noise_sigma", self.noise_sigma >= 0, ">= 0"),
                  ("shadow_prob", 0 <= self.shadow_prob <= 1, "in [0, 1]"),
+                 ("view_bg_ratio", 0 <= self.view_bg_ratio <= 1, "in [0, 1]"),
                  ("shadow_strength", 0 <= self.shadow_strength < 1, "in [0, 1)"),
                  ("supersample", 1 <= self.supersample <= 4, "1 to 4"),
                  ("depth_scale", self.depth_scale > 0, "> 0")]

@@ -4,6 +4,7 @@ names and renamed when complete, so a killed run resumes at the first incomplete
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from pathlib import Path
@@ -25,7 +26,7 @@ from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
 from sgpose_cli.pipeline.reconstruct import object_ids
 from sgpose_cli.splat.instances import render_instances
 from sgpose_cli.splat.object_gaussian import ObjectGaussian, load_object
-from sgpose_cli.steps.atomic import atomic_dir
+from sgpose_cli.steps.atomic import atomic_dir, atomic_write_text
 from sgpose_cli.steps.config import resolve_checked, save_run_config
 from sgpose_cli.steps.engine import Unit
 from sgpose_cli.views.views_file import load_views, views_path
@@ -46,8 +47,9 @@ class SceneSource:
     """The SceneSpec of every image index, reproducible from the seed alone."""
 
     def __init__(self, ws: Path, cfg: GenerateConfig, objects: dict[int, ObjectGaussian],
-                 poses: Path | None, bg_files: list[Path] | None = None):
-        self.cfg, self.objects, self.bg_files = cfg, objects, bg_files
+                 poses: Path | None, bg_files: list[Path] | None = None,
+                 real: bgs.RealBackgrounds | None = None):
+        self.cfg, self.objects, self.bg_files, self.real = cfg, objects, bg_files, real
         if cfg.layout == "split":
             if poses is None:
                 raise UsageError("--layout split needs --poses DIR/train_pbr")
@@ -75,11 +77,19 @@ class SceneSource:
         return layout.tabletop(objs, layout.merged(list(self.ranges.values())), self.K, self.w,
                                self.h, rng, cfg.distractors)
 
-    def background(self, rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-        """An (H,W,3) uint8 background: a crop of the --backgrounds images, else procedural."""
+    def background(self, rng: np.random.Generator, width: int, height: int
+                   ) -> tuple[np.ndarray, tuple | None]:
+        """An (H,W,3) uint8 background and the (scene, im_id) of the real view it was cut
+        from (None): with `--backgrounds views` a view_bg_ratio share are crops of the
+        reconstruction views around their objects; else crops of the --backgrounds images,
+        else procedural."""
+        if self.real is not None and rng.random() < self.cfg.view_bg_ratio:
+            got = self.real.draw(rng, width, height)
+            if got is not None:
+                return got
         if self.bg_files:
-            return bgs.from_folder(self.bg_files, rng, width, height)
-        return bgs.procedural(rng, width, height)
+            return bgs.from_folder(self.bg_files, rng, width, height), None
+        return bgs.procedural(rng, width, height), None
 
 
 STAGES = ("layout_s", "background_s", "render_s", "masks_s", "xyz_s", "write_s")
@@ -93,7 +103,8 @@ def render_images(source: SceneSource, first: int, count: int, seed: tuple[int, 
     Image i draws from the generator (*seed, i). Returns the summed seconds of every stage and
     the instance, surfel and pair counts; progress(done, count, instances) after each image."""
     cfg = source.cfg
-    st: dict = {**dict.fromkeys(STAGES, 0.0), "instances": 0, "surfels": 0, "pairs": 0}
+    st: dict = {**dict.fromkeys(STAGES, 0.0), "instances": 0, "surfels": 0, "pairs": 0,
+                "sources": set()}
     renderer = supersampled(cfg.supersample, renderer)
 
     def write(*args) -> None:
@@ -107,7 +118,9 @@ def render_images(source: SceneSource, first: int, count: int, seed: tuple[int, 
             rng = np.random.default_rng([*seed, im_id])
             spec = source(first + im_id, rng)
             t1 = time.perf_counter()
-            bg = source.background(rng, spec.width, spec.height)
+            bg, key = source.background(rng, spec.width, spec.height)
+            if key is not None:
+                st["sources"].add(key)
             st["layout_s"] += t1 - t0
             st["background_s"] += time.perf_counter() - t1
             shadow = (draw_shadow(np.random.default_rng([*seed, im_id, 1]), spec.height,
@@ -144,8 +157,39 @@ def render_chunk(ws: Path, source: SceneSource, chunk: int, ctx: StepContext) ->
         st = render_images(source, first, count, (cfg.seed, chunk), files,
                            lambda i, n, k: ctx.progress(label, i, n, f"{k} instances"))
         write_tables(files)
-    return {"images": count, "instances": st["instances"],
+        if source.real is not None:       # what train-pose lists as trained-on real images
+            atomic_write_text(tmp / BACKGROUND_SOURCES, json.dumps(
+                {"images": [{"scene_id": sc, "im_id": im} for sc, im in sorted(st["sources"])]}))
+    extra = {"view_backgrounds": len(st["sources"])} if source.real is not None else {}
+    return {"images": count, "instances": st["instances"], **extra,
             **{k: round(st[k], 3) for k in STAGES}}
+
+
+BACKGROUND_SOURCES = "background_sources.json"
+"""In a chunk rendered with `--backgrounds views`: the real images its backgrounds came from."""
+
+
+def view_backgrounds(ws: Path, obj_ids: list[int]) -> bgs.RealBackgrounds:
+    """The reconstruction views of the objects (their views files) as background sources,
+    each with the visible boxes of every instance its scene_gt_info.json annotates (exit 3
+    naming a missing views file or scene_gt_info.json)."""
+    images, seen = [], set()
+    for o in obj_ids:
+        vf = views_path(ws, o)
+        if not vf.is_file():
+            raise InvalidInputError(vf, f"--backgrounds views: the views file of object {o} is "
+                                        f"missing")
+        doc = load_views(vf)
+        ds = io.BopDataset(Path(doc["dataset"]))
+        sc = int(doc["scene_id"])
+        info = io.load_scene_gt_info(ds.scene_dir(doc["split"], sc) / "scene_gt_info.json")
+        for r in doc["selected"]:
+            key = (sc, int(r["im_id"]))
+            if key not in seen:
+                seen.add(key)
+                boxes = [e["bbox_visib"] for e in info.get(key[1], [])]
+                images.append((ds.root / r["rgb"], boxes, key))
+    return bgs.RealBackgrounds(images)
 
 
 def run_render_occluded(ctx: StepContext, objs: list[str], cli_values: dict,
@@ -157,14 +201,18 @@ def run_render_occluded(ctx: StepContext, objs: list[str], cli_values: dict,
     check_plain_name(cfg.split, "--split")
     ids = object_ids(ws, objs)
     objects = {o: load_object(ws, o) for o in ids}
-    bg_files = bgs.list_images(backgrounds) if backgrounds is not None else None
-    source = SceneSource(ws, cfg, objects, poses, bg_files)
+    views_bg = backgrounds is not None and str(backgrounds) == "views"
+    bg_files = bgs.list_images(backgrounds) if backgrounds is not None and not views_bg \
+        else None
+    source = SceneSource(ws, cfg, objects, poses, bg_files,
+                         view_backgrounds(ws, ids) if views_bg else None)
     inputs = [o.path for o in objects.values()] + [views_path(ws, o) for o in ids
                                                    if views_path(ws, o).is_file()]
     # a chunk's images depend on their indices alone, not on how many images follow: the
     # chunk's own count stands in for n, so changing --n re-renders only the chunks it changes
     params = {**{k: v for k, v in dataclasses.asdict(cfg).items() if k != "n"}, "objects": ids,
-              "poses": as_path(poses), "backgrounds": as_path(backgrounds)}
+              "poses": as_path(poses),
+              "backgrounds": "views" if views_bg else as_path(backgrounds)}
 
     out = io.BopDataset(ws, must_exist=False)
 

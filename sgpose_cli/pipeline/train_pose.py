@@ -17,7 +17,7 @@ from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
 from sgpose_cli.pose import distributed
 from sgpose_cli.pose.config import PoseConfig, pose_preset
-from sgpose_cli.pose.data import read_models_info
+from sgpose_cli.pose.data import background_sources, read_models_info
 from sgpose_cli.figures import save_figure
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.steps.config import resolve_checked, save_run_config, to_toml
@@ -115,8 +115,9 @@ def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int]) -> dict:
     """A finished run's model.pt, config.toml, log.json and train_curve.png; its report."""
     from sgpose_cli.pose.infer import save_model
 
+    # real images trained on: train_real's, and those train_pbr's backgrounds were cut from
     save_model(out / "model.pt", tr.net, cfg, classes, tr.models,
-               {(i.scene, i.im_id) for i in tr.real})
+               {(i.scene, i.im_id) for i in tr.real} | background_sources(tr.root))
     atomic_write_text(out / "config.toml", to_toml("train-pose", dataclasses.asdict(cfg)))
     atomic_write_text(out / "log.json", json.dumps({"train": tr.log, "val": tr.val_log,
                                                     "classes": classes,

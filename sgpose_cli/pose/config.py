@@ -48,6 +48,9 @@ class PoseConfig:
     """Share of ROIs from train_real when the export has it (the paper: 10 synthetic : 1)."""
     bg_prob: float = 0.5
     """Background replacement probability."""
+    bg_real_ratio: float = 0.0
+    """Share of the replaced backgrounds cut from the export's train_real images around
+    their annotated objects (the others procedural)."""
     colour_prob: float = 0.8
     """Colour augmentation probability."""
     val_frac: float = 0.05
@@ -79,6 +82,7 @@ class PoseConfig:
                  ("pm_weight", self.pm_weight >= 0, ">= 0"),
                  ("flat_frac", 0 <= self.flat_frac <= 1, "in [0, 1]"),
                  ("real_ratio", 0 <= self.real_ratio <= 1, "in [0, 1]"),
+                 ("bg_real_ratio", 0 <= self.bg_real_ratio <= 1, "in [0, 1]"),
                  ("val_frac", 0 <= self.val_frac < 1, "in [0, 1)"),
                  ("checkpoint_every", self.checkpoint_every >= 1, "at least 1"),
                  ("val_every", self.val_every >= 1, "at least 1"),

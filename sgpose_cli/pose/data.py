@@ -14,7 +14,7 @@ from typing import Generic, TypeVar
 import numpy as np
 import torch
 
-from sgpose_cli.backgrounds import procedural
+from sgpose_cli.backgrounds import RealBackgrounds, procedural
 from sgpose_cli.bop import io, xyz_crop
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError
@@ -86,6 +86,33 @@ def load_models(root: Path, obj_ids: list[int], regions: int, n_points: int = 10
                              farthest_points(pts, regions),
                              symmetry_rotations(e, TRAIN_SYM_DISC_STEP))
     return out
+
+
+def background_sources(root: Path) -> set[tuple[int, int]]:
+    """(scene_id, im_id) of the real images whose pixels went into train_pbr's backgrounds
+    (`render-occluded --backgrounds views` lists them in each chunk's
+    background_sources.json): training images, as train_real's are."""
+    out = set()
+    for p in sorted((Path(root) / "train_pbr").glob("*/background_sources.json")):
+        doc = io.load_json(p)
+        try:
+            out |= {(int(e["scene_id"]), int(e["im_id"])) for e in doc["images"]}
+        except (KeyError, TypeError, ValueError):
+            raise InvalidInputError(p, "expected {images: [{scene_id, im_id}, ...]}") from None
+    return out
+
+
+def real_backgrounds(root: Path) -> RealBackgrounds | None:
+    """train_real's images as background sources, each with the visible boxes of every
+    instance it annotates (None without train_real)."""
+    ds = io.BopDataset(root, must_exist=False)
+    images = []
+    for sc in ds.scene_ids("train_real") if (Path(root) / "train_real").is_dir() else []:
+        info = io.load_scene_gt_info(ds.scene_dir("train_real", sc) / "scene_gt_info.json")
+        for im, insts in sorted(info.items()):
+            images.append((ds.rgb_path("train_real", sc, im), [e["bbox_visib"] for e in insts],
+                           (sc, im)))
+    return RealBackgrounds(images) if images else None
 
 
 def index_instances(root: Path, splits: list[str], obj_ids: list[int] | None = None
@@ -201,14 +228,26 @@ class RoiDataset:
 
     def __init__(self, root: Path, instances: list[Instance], models: dict[int, ObjectModel],
                  classes: list[int], in_res: int, aug: bool = True, bg_prob: float = 0.5,
-                 colour_prob: float = 0.8):
+                 colour_prob: float = 0.8, real_bgs: RealBackgrounds | None = None,
+                 bg_real_ratio: float = 0.0):
         self.root, self.items, self.models = Path(root), instances, models
         self.classes, self.in_res, self.out_res = classes, in_res, in_res // 4
         self.aug, self.bg_prob, self.colour_prob = aug, bg_prob, colour_prob
+        self.real_bgs = real_bgs if bg_real_ratio > 0 else None
+        self.bg_real_ratio = bg_real_ratio
         self.bop = io.BopDataset(self.root, must_exist=False)
 
     def __len__(self) -> int:
         return len(self.items)
+
+    def background(self, rng: np.random.Generator) -> np.ndarray:
+        """An (S,S,3) float32 replacement background: procedural, or, for a bg_real_ratio
+        share, a crop of a train_real image around its annotated objects."""
+        got = None
+        if self.real_bgs is not None and rng.random() < self.bg_real_ratio:
+            got = self.real_bgs.draw(rng, self.in_res, self.in_res)
+        img = got[0] if got is not None else procedural(rng, self.in_res, self.in_res)
+        return img.astype(np.float32) / 255.0
 
     def sample(self, i: int, rng: np.random.Generator | None) -> RoiBatch[np.ndarray]:
         """One ROI's inputs and targets (numpy, no batch axis). Only the image window the ROI
@@ -240,8 +279,7 @@ class RoiDataset:
         roi = groi.crop(img, cw, s, self.in_res)
         if rng is not None and self.aug and rng.random() < self.bg_prob:   # at ROI size: cheap
             fg = groi.crop(full.astype(np.uint8), cw, s, self.in_res, nearest=True) > 0
-            bg = procedural(rng, self.in_res, self.in_res).astype(np.float32) / 255.0
-            roi = np.where(fg[..., None], roi, bg)
+            roi = np.where(fg[..., None], roi, self.background(rng))
         if rng is not None and self.aug and rng.random() < self.colour_prob:
             roi = colour_augment(roi, rng)
         return RoiBatch(

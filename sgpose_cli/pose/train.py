@@ -28,7 +28,8 @@ from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose import distributed
 from sgpose_cli.pose.config import PoseConfig
-from sgpose_cli.pose.data import RoiBatch, RoiDataset, index_instances, load_models
+from sgpose_cli.pose.data import (RoiBatch, RoiDataset, index_instances, load_models,
+                                  real_backgrounds)
 from sgpose_cli.pose.losses import gdrn_losses, predicted_pose
 from sgpose_cli.pose.net import GDRNet, NetShape
 
@@ -96,8 +97,10 @@ class PoseTraining:
                                                              f"{classes}")
         self.syn, self.val = split_val(syn, cfg)
         self.real = index_instances(self.root, ["train_real"], classes)
+        real_bgs = real_backgrounds(self.root) if cfg.bg_real_ratio > 0 else None
         mk = lambda items, aug: RoiDataset(self.root, items, self.models, classes,  # noqa: E731
-                                           cfg.in_res, aug, cfg.bg_prob, cfg.colour_prob)
+                                           cfg.in_res, aug, cfg.bg_prob, cfg.colour_prob,
+                                           real_bgs, cfg.bg_real_ratio)
         self.ds_syn, self.ds_real, self.ds_val = mk(self.syn, True), mk(self.real, True), \
             mk(self.val, False)
         torch.manual_seed(cfg.seed)
