@@ -58,7 +58,7 @@ def cuda_missing() -> str:
 
 
 def describe(dev: torch.device) -> str:
-    """The device as stored in run configs and reports: 'cpu' or 'cuda:0 (NVIDIA H100 ...)'."""
+    """The device as reports name it: 'cpu' or 'cuda:0 (NVIDIA H100 ...)'; configs hold str."""
     if dev.type != "cuda":
         return "cpu"
     return f"{dev} ({torch.cuda.get_device_name(dev)})"

@@ -89,7 +89,7 @@ def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any
     cfg: ReconConfig = resolve_checked("reconstruct", make_preset(preset), cli_values, ws,
                                        ctx.log)
     dev = devices.resolve_device(cfg.device)
-    cfg = dataclasses.replace(cfg, device=devices.describe(dev))
+    cfg = dataclasses.replace(cfg, device=str(dev))      # the resolved device, as a value
     obj_ids = object_ids(ws, objs)
     if views_file is not None and len(obj_ids) > 1:
         raise UsageError("--views names one object's views file; give one --obj")
@@ -110,7 +110,7 @@ def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any
                 f"loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.1f} "
                 f"surfels {rec['surfels']}"), ply_sh_degree=None if compact_ply else 3,
                               device=dev)
-            return {"device": cfg.device,
+            return {"device": devices.describe(dev),
                     **summary(score(res, eval_model) if eval_model is not None else res.metrics)}
 
         def note() -> str:

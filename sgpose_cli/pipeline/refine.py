@@ -166,7 +166,7 @@ def run_refine(ctx: StepContext, dataset: Path, results: Path, split: str = "tes
     ws = ctx.workspace
     cfg: RefineConfig = resolve_checked("refine", RefineConfig(), cli_values or {}, ws, ctx.log)
     dev = devices.resolve_device(cfg.device)
-    cfg = dataclasses.replace(cfg, device=devices.describe(dev))
+    cfg = dataclasses.replace(cfg, device=str(dev))      # the resolved device, as a value
     if depth not in DEPTH_MODES:
         raise UsageError(f"invalid value for --depth: {depth!r} ({', '.join(DEPTH_MODES)})")
     ds = io.BopDataset(dataset)
@@ -198,7 +198,7 @@ def run_refine(ctx: StepContext, dataset: Path, results: Path, split: str = "tes
         def run() -> dict:
             rows = refine_scene(ctx, ds, split, scenes[sc], mine, objects, source, depth, cfg)
             atomic_write_text(part, format_results(rows))
-            return {"estimates": len(rows), "device": cfg.device}
+            return {"estimates": len(rows), "device": devices.describe(dev)}
         return Unit(f"{Path(name).stem}-{sc:06d}", {**params, "scene": sc}, inputs, [part],
                     run=run)
 

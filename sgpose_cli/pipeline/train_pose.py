@@ -108,7 +108,7 @@ def pose_config(ctx: StepContext, cli_values: dict, preset: str | None
     dev = devices.resolve_device(cfg.device)
     if preset is None and dev.type == "cuda":
         cfg = resolve_checked("train-pose", pose_preset("full"), cli_values, ws)
-    return dataclasses.replace(cfg, device=devices.describe(dev)), dev
+    return dataclasses.replace(cfg, device=str(dev)), dev    # the resolved device, as a value
 
 
 def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int]) -> dict:
@@ -125,7 +125,8 @@ def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int]) -> dict:
                                                     "real_instances": len(tr.real)}))
     curve_png(out / "train_curve.png", tr.log, tr.val_log)
     last = tr.val_log[-1] if tr.val_log else {}
-    return {"device": cfg.device, "ranks": distributed.world()[1], "iterations": tr.it,
+    return {"device": devices.describe(tr.dev), "ranks": distributed.world()[1],
+            "iterations": tr.it,
             "train_minutes": round(tr.elapsed / 60, 2),
             "instances": len(tr.syn), "real_instances": len(tr.real),
             "final_loss": round(tr.log[-1]["loss"], 4), **last}
