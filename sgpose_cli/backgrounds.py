@@ -73,6 +73,34 @@ def from_folder(files: list[Path], rng: np.random.Generator, width: int, height:
                       interpolation=cv2.INTER_AREA)
 
 
+SOURCES_FILE = "background_sources.json"
+"""In a scene folder rendered with real-view backgrounds: the images they were cut from."""
+
+
+def write_sources(scene_dir: Path, keys: set[tuple[int, int]]) -> None:
+    """Write scene_dir/SOURCES_FILE: {"images": [{scene_id, im_id}, ...]} (sorted)."""
+    import json
+
+    from sgpose_cli.steps.atomic import atomic_write_text
+    atomic_write_text(Path(scene_dir) / SOURCES_FILE, json.dumps(
+        {"images": [{"scene_id": sc, "im_id": im} for sc, im in sorted(keys)]}))
+
+
+def read_sources(split_dir: Path) -> set[tuple[int, int]]:
+    """(scene_id, im_id) of every SOURCES_FILE in a split's scene folders (exit 3 naming a
+    malformed one)."""
+    from sgpose_cli.bop.io import load_json
+
+    out = set()
+    for p in sorted(Path(split_dir).glob(f"*/{SOURCES_FILE}")):
+        doc = load_json(p)
+        try:
+            out |= {(int(e["scene_id"]), int(e["im_id"])) for e in doc["images"]}
+        except (KeyError, TypeError, ValueError):
+            raise InvalidInputError(p, "expected {images: [{scene_id, im_id}, ...]}") from None
+    return out
+
+
 def summed_area(mask: np.ndarray) -> np.ndarray:
     """(H+1,W+1) int64 summed-area table of a boolean mask (any rectangle's count in O(1))."""
     sat = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), np.int64)

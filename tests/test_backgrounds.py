@@ -100,3 +100,14 @@ def test_train_pose_crops_backgrounds_from_train_real(example_export, tmp_path):
     tr.train()
     assert len(tr.log) == 3 and all(np.isfinite(r["loss"]) for r in tr.log)
     assert [k for k, _ in replace(cfg, bg_real_ratio=1.5).problems()] == ["bg_real_ratio"]
+
+
+def test_a_malformed_sources_file_is_exit_3_before_training(run_cli, example_export, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(example_export, ws)
+    bad = ws / "bop/example/train_pbr/000000/background_sources.json"
+    bad.write_text('{"images": [{"scene": 1}]}')
+    res = run_cli("-w", ws, "train-pose", "--dataset", ws / "bop/example", "--preset", "tiny")
+    assert res.code == 3 and "background_sources.json" in res.err
+    assert len(res.err.strip().splitlines()) == 1
+    assert not (ws / "pose/example/ckpt").exists()

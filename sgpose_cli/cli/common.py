@@ -27,7 +27,8 @@ class AppContext:
     shard: tuple = (0, 1)
     argv: list = field(default_factory=list)
     """The command line after the program name (what parallel workers run again)."""
-    workers: int = 1
+    workers: int | None = None
+    """--workers (None: not given)."""
     executor: str = "local"
     verbose: bool = False
     quiet: bool = False
@@ -173,9 +174,9 @@ def step_context(app: AppContext, force: bool, dry_run: bool, checksum: bool, wa
     from sgpose_cli.pipeline.common import StepContext, no_progress
     from sgpose_cli.steps.executor import ShardExecutor
 
-    parallel = app.executor == "ray" or app.workers > 1
-    ex = (ShardExecutor(app.argv, 0 if app.executor == "ray" and app.workers == 1
-                        else app.workers, app.executor, app.log) if parallel else None)
+    # ray without --workers: one task per unit (workers 0)
+    parallel = app.executor == "ray" or (app.workers or 0) > 1
+    ex = ShardExecutor(app.argv, app.workers or 0, app.executor, app.log) if parallel else None
     return StepContext(app.workspace, force=force, dry_run=dry_run, checksum=checksum,
                        wait=wait, log=app.log, progress=progress or no_progress,
                        shard=app.shard, executor=ex)

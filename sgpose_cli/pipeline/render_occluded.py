@@ -4,7 +4,6 @@ names and renamed when complete, so a killed run resumes at the first incomplete
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ from sgpose_cli.pipeline.common import StepContext, StepRun, as_path
 from sgpose_cli.pipeline.reconstruct import object_ids
 from sgpose_cli.splat.instances import render_instances
 from sgpose_cli.splat.object_gaussian import ObjectGaussian, load_object
-from sgpose_cli.steps.atomic import atomic_dir, atomic_write_text
+from sgpose_cli.steps.atomic import atomic_dir
 from sgpose_cli.steps.config import resolve_checked, save_run_config
 from sgpose_cli.steps.engine import Unit
 from sgpose_cli.views.views_file import load_views, views_path
@@ -56,13 +55,7 @@ class SceneSource:
             self.scenes = layout.split_scenes(poses, set(objects))[:cfg.n]
             self.n = len(self.scenes)
             return
-        docs = {}
-        for o in objects:
-            vf = views_path(ws, o)
-            if not vf.is_file():
-                raise InvalidInputError(vf, f"views file of object {o} is missing: `sgpose "
-                                            f"select-views --obj {o}` writes it")
-            docs[o] = load_views(vf)
+        docs = object_views(ws, list(objects))
         self.ranges = {o: layout.view_range(d) for o, d in docs.items()}
         self.K, self.w, self.h = views_camera(next(iter(docs.values())))
         self.n = cfg.n
@@ -158,15 +151,22 @@ def render_chunk(ws: Path, source: SceneSource, chunk: int, ctx: StepContext) ->
                            lambda i, n, k: ctx.progress(label, i, n, f"{k} instances"))
         write_tables(files)
         if source.real is not None:       # what train-pose lists as trained-on real images
-            atomic_write_text(tmp / BACKGROUND_SOURCES, json.dumps(
-                {"images": [{"scene_id": sc, "im_id": im} for sc, im in sorted(st["sources"])]}))
+            bgs.write_sources(tmp, st["sources"])
     extra = {"view_backgrounds": len(st["sources"])} if source.real is not None else {}
     return {"images": count, "instances": st["instances"], **extra,
             **{k: round(st[k], 3) for k in STAGES}}
 
 
-BACKGROUND_SOURCES = "background_sources.json"
-"""In a chunk rendered with `--backgrounds views`: the real images its backgrounds came from."""
+def object_views(ws: Path, obj_ids: list[int]) -> dict[int, dict]:
+    """Each object's views document (exit 3 naming a missing views file)."""
+    docs = {}
+    for o in obj_ids:
+        vf = views_path(ws, o)
+        if not vf.is_file():
+            raise InvalidInputError(vf, f"views file of object {o} is missing: `sgpose "
+                                        f"select-views --obj {o}` writes it")
+        docs[o] = load_views(vf)
+    return docs
 
 
 def view_backgrounds(ws: Path, obj_ids: list[int]) -> bgs.RealBackgrounds:
@@ -174,12 +174,7 @@ def view_backgrounds(ws: Path, obj_ids: list[int]) -> bgs.RealBackgrounds:
     each with the visible boxes of every instance its scene_gt_info.json annotates (exit 3
     naming a missing views file or scene_gt_info.json)."""
     images, seen = [], set()
-    for o in obj_ids:
-        vf = views_path(ws, o)
-        if not vf.is_file():
-            raise InvalidInputError(vf, f"--backgrounds views: the views file of object {o} is "
-                                        f"missing")
-        doc = load_views(vf)
+    for doc in object_views(ws, obj_ids).values():
         ds = io.BopDataset(Path(doc["dataset"]))
         sc = int(doc["scene_id"])
         info = io.load_scene_gt_info(ds.scene_dir(doc["split"], sc) / "scene_gt_info.json")

@@ -111,13 +111,15 @@ def pose_config(ctx: StepContext, cli_values: dict, preset: str | None
     return dataclasses.replace(cfg, device=str(dev)), dev    # the resolved device, as a value
 
 
-def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int]) -> dict:
-    """A finished run's model.pt, config.toml, log.json and train_curve.png; its report."""
+def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int],
+                  bg_sources: set[tuple[int, int]]) -> dict:
+    """A finished run's model.pt, config.toml, log.json and train_curve.png; its report.
+    bg_sources: the real images train_pbr's backgrounds were cut from."""
     from sgpose_cli.pose.infer import save_model
 
     # real images trained on: train_real's, and those train_pbr's backgrounds were cut from
     save_model(out / "model.pt", tr.net, cfg, classes, tr.models,
-               {(i.scene, i.im_id) for i in tr.real} | background_sources(tr.root))
+               {(i.scene, i.im_id) for i in tr.real} | bg_sources)
     atomic_write_text(out / "config.toml", to_toml("train-pose", dataclasses.asdict(cfg)))
     atomic_write_text(out / "log.json", json.dumps({"train": tr.log, "val": tr.val_log,
                                                     "classes": classes,
@@ -133,7 +135,7 @@ def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int]) -> dict:
 
 
 def train(ctx: StepContext, root: Path, out: Path, cfg: PoseConfig, classes: list[int],
-          dev: torch.device) -> dict:
+          dev: torch.device, bg_sources: set[tuple[int, int]]) -> dict:
     """Train (or resume) to the end; rank 0 writes the outputs and returns the report (the
     other ranks of a torchrun train beside it and return {})."""
     from sgpose_cli.pose.train import PoseTraining, ckpt_file
@@ -157,7 +159,7 @@ def train(ctx: StepContext, root: Path, out: Path, cfg: PoseConfig, classes: lis
     tr.train(lambda r: ctx.progress(f"train-pose {root.name}", r["it"], cfg.iterations,
                                     f"loss {r['loss']:.3f}"))
     distributed.finish()
-    return write_outputs(out, tr, cfg, classes)
+    return write_outputs(out, tr, cfg, classes, bg_sources)
 
 
 def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values: dict,
@@ -170,16 +172,16 @@ def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values:
         raise InvalidInputError(root, "the dataset folder is missing")
     classes = dataset_classes(root, objs)
     out = ws / "pose" / root.name
-    run = lambda: train(ctx, root, out, cfg, classes, dev)  # noqa: E731
+    bg_sources = background_sources(root)     # read (and checked) before any training
+    run = lambda: train(ctx, root, out, cfg, classes, dev, bg_sources)  # noqa: E731
     inputs = [root / "models" / "models_info.json"] + sorted(root.glob("train_*/*/scene_gt.json"))
     unit = Unit(root.name, {**devices.hashed(dataclasses.asdict(cfg)),
                             "dataset": str(root.resolve()), "classes": classes}, inputs,
                 [out / "model.pt"], run, seed=cfg.seed)
     eng = ctx.engine("train-pose")
     if not distributed.is_main():     # another rank: train beside rank 0, write nothing
-        if ctx.dry_run or (eng.check(unit)[0] == "done" and not ctx.force):
-            return StepRun([], {})
-        run()
+        if not ctx.dry_run and (ctx.force or eng.check(unit)[0] != "done"):
+            run()
         return StepRun([], {})
     results = eng.run([unit])
     if not ctx.dry_run:

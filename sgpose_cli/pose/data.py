@@ -14,7 +14,7 @@ from typing import Generic, TypeVar
 import numpy as np
 import torch
 
-from sgpose_cli.backgrounds import RealBackgrounds, procedural
+from sgpose_cli.backgrounds import RealBackgrounds, procedural, read_sources
 from sgpose_cli.bop import io, xyz_crop
 from sgpose_cli.bop.names import obj_unit
 from sgpose_cli.errors import InvalidInputError
@@ -92,14 +92,7 @@ def background_sources(root: Path) -> set[tuple[int, int]]:
     """(scene_id, im_id) of the real images whose pixels went into train_pbr's backgrounds
     (`render-occluded --backgrounds views` lists them in each chunk's
     background_sources.json): training images, as train_real's are."""
-    out = set()
-    for p in sorted((Path(root) / "train_pbr").glob("*/background_sources.json")):
-        doc = io.load_json(p)
-        try:
-            out |= {(int(e["scene_id"]), int(e["im_id"])) for e in doc["images"]}
-        except (KeyError, TypeError, ValueError):
-            raise InvalidInputError(p, "expected {images: [{scene_id, im_id}, ...]}") from None
-    return out
+    return read_sources(Path(root) / "train_pbr")
 
 
 def real_backgrounds(root: Path) -> RealBackgrounds | None:

@@ -105,7 +105,7 @@ class ShardExecutor:
         argvs = [worker_argv(self.argv, s) for s in inner_shards(outer, w)]
         if self.log:
             self.log(f"running {n_todo} units in {w} {self.kind} workers")
-        outcomes = (_run_ray(argvs, w) if self.kind == "ray" else _run_local(argvs, w, self.log))
+        outcomes = _run_ray(argvs) if self.kind == "ray" else _run_local(argvs, w, self.log)
         for (rc, last), a in zip(outcomes, argvs):
             if rc:
                 err = SgposeError(f"worker `--shard {a[-1]}` exited {rc}: {last}")
@@ -139,7 +139,7 @@ def _ray_task(argv: list[str], env_over: dict[str, str], cwd: str) -> tuple[int,
     return rc, last
 
 
-def _run_ray(argvs: list[list[str]], w: int) -> list[tuple[int, str]]:
+def _run_ray(argvs: list[list[str]]) -> list[tuple[int, str]]:
     """Every worker as a task on the Ray cluster of RAY_ADDRESS (a local one without it),
     retried twice; the tasks share the workspace's filesystem."""
     try:
