@@ -1,6 +1,7 @@
 """Synthetic data generation: tabletop scenes per second end to end (layout, background, render,
 masks, XYZ, encode + write as render-occluded runs them), for the numba forward-only pass and
-the PyTorch reference path, supersampled renders (`--supersample 1,2`: each factor against the
+the PyTorch reference path, shadows on every image and backgrounds cut from the views (each
+against the first row), supersampled renders (`--supersample 1,2`: each factor against the
 first), with the GT mesh z-buffer renderer on the same scenes (joint +
 per-instance masks, what `sgpose masks` does) as a second baseline, all in one run.
 
@@ -126,6 +127,13 @@ def main() -> None:
     fast = run_fast(source, (0, 1), n, out / "run")
     others = {f: run_fast(scenes(ws, ids, a.distractors, f)[1], (0, 1), n, out / f"ss{f}")
               for f in factors[1:]}
+    from dataclasses import replace
+
+    from sgpose_cli.pipeline.render_occluded import view_backgrounds
+    shadowed = run_fast(SceneSource(ws, replace(source.cfg, shadow_prob=1.0), objects, None),
+                        (0, 1), n, out / "shadow")
+    viewbg = run_fast(SceneSource(ws, replace(source.cfg, view_bg_ratio=1.0), objects, None,
+                                  None, view_backgrounds(ws, ids)), (0, 1), n, out / "views")
     specs = specs_of(source, (0, 1), n)
     ref = run_reference(objects, specs[:a.reference_scenes])
     mesh = run_meshes(gt_models, specs) if gt_models is not None else None
@@ -142,6 +150,15 @@ def main() -> None:
         print(f"{f'fast, supersampled {f}x':<34}{n / o['total_s']:>10.2f}"
               f"{1000 * o['total_s'] / n:>10.1f}   render x{o['render_s'] / fast['render_s']:.2f}"
               f", end to end x{o['total_s'] / fast['total_s']:.2f} of {factors[0]}x")
+    again = run_fast(source, (0, 1), n, out / "again")    # the first row once more: drift
+    print(f"{'fast, end to end, again':<34}{n / again['total_s']:>10.2f}"
+          f"{1000 * again['total_s'] / n:>10.1f}")
+    fast = min(fast, again, key=lambda o: o["total_s"])
+    base = fast['background_s'] + fast['render_s']
+    for label, o in (("shadows on every image", shadowed), ("view backgrounds", viewbg)):
+        print(f"{label:<34}{n / o['total_s']:>10.2f}{1000 * o['total_s'] / n:>10.1f}"
+              f"   background+render x{(o['background_s'] + o['render_s']) / base:.2f}"
+              f", end to end x{o['total_s'] / fast['total_s']:.2f} of the faster of the two")
     print(f"{'PyTorch reference, render only':<34}{1 / ref:>10.2f}{1000 * ref:>10.1f}"
           f"   x{ref / (fast['render_s'] / n):.1f} slower than the fast render")
     if mesh is not None:
