@@ -21,3 +21,4 @@ if __name__ == "__main__":
     if distributed.is_main():
         torch.save({"loss": rec["loss"], "grads": {n: p.grad.clone() for n, p in
                                                    tr.net.named_parameters()}}, out)
+    distributed.finish()

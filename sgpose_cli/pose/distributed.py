@@ -52,8 +52,10 @@ def init(dev: torch.device, batch: int) -> None:
 
 
 def finish() -> None:
-    """Leave the process group (after the last collective of a run)."""
+    """Leave the process group together (every rank calls it after its last collective); a
+    rank that exits with the group's threads alive aborts the process."""
     if dist.is_available() and dist.is_initialized():
+        dist.barrier()
         dist.destroy_process_group()
 
 
