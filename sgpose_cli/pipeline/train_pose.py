@@ -126,12 +126,16 @@ def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int],
                                                     "instances": len(tr.syn),
                                                     "real_instances": len(tr.real)}))
     curve_png(out / "train_curve.png", tr.log, tr.val_log)
+    photometric = {}
+    if tr.photometric is not None:        # noise = "views": what the noise was drawn from
+        atomic_write_text(out / "photometric.json", json.dumps(tr.photometric.summary()))
+        photometric = {"photometric": str(out / "photometric.json")}
     last = tr.val_log[-1] if tr.val_log else {}
     return {"device": devices.describe(tr.dev), "ranks": distributed.world()[1],
             "iterations": tr.it,
             "train_minutes": round(tr.elapsed / 60, 2),
             "instances": len(tr.syn), "real_instances": len(tr.real),
-            "final_loss": round(tr.log[-1]["loss"], 4), **last}
+            "final_loss": round(tr.log[-1]["loss"], 4), **photometric, **last}
 
 
 def train(ctx: StepContext, root: Path, out: Path, cfg: PoseConfig, classes: list[int],

@@ -53,6 +53,12 @@ class PoseConfig:
     their annotated objects (the others procedural)."""
     colour_prob: float = 0.8
     """Colour augmentation probability."""
+    noise: str = "fixed"
+    """Sensor noise of the colour augmentation: fixed (sigma uniform in [0, 0.04]) or views
+    (each synthetic ROI takes the noise level of a real ROI of the export's train_real, less
+    the synthetic ROIs' own, measured after the same zoom: `pose/photometric.py`)."""
+    jpeg_prob: float = 0.0
+    """Share of the colour-augmented ROIs coded as JPEG at a quality in [60, 95]."""
     val_frac: float = 0.05
     """Synthetic instances held back for the validation curve."""
     val_every: int = 500
@@ -83,6 +89,8 @@ class PoseConfig:
                  ("flat_frac", 0 <= self.flat_frac <= 1, "in [0, 1]"),
                  ("real_ratio", 0 <= self.real_ratio <= 1, "in [0, 1]"),
                  ("bg_real_ratio", 0 <= self.bg_real_ratio <= 1, "in [0, 1]"),
+                 ("noise", self.noise in ("fixed", "views"), "fixed or views"),
+                 ("jpeg_prob", 0 <= self.jpeg_prob <= 1, "in [0, 1]"),
                  ("val_frac", 0 <= self.val_frac < 1, "in [0, 1)"),
                  ("checkpoint_every", self.checkpoint_every >= 1, "at least 1"),
                  ("val_every", self.val_every >= 1, "at least 1"),

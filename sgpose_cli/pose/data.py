@@ -145,9 +145,12 @@ def coord2d(w: int, h: int) -> np.ndarray:
     return out
 
 
-def colour_augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Brightness, contrast, saturation, channel gains, blur and noise (float [0,1] RGB), in
-    float32 throughout (the draws are float64: each is cast once)."""
+def colour_augment(img: np.ndarray, rng: np.random.Generator,
+                   noise_levels: np.ndarray | None = None, jpeg_prob: float = 0.0) -> np.ndarray:
+    """Brightness, contrast, saturation, channel gains, blur, noise and JPEG (float [0,1] RGB),
+    in float32 throughout (the draws are float64: each is cast once). The noise sigma is
+    uniform in [0, 0.04], or one of noise_levels (`photometric.PhotometricStats.noise_levels`);
+    a jpeg_prob share is JPEG-coded at a quality in [60, 95]."""
     import cv2
     f32 = np.float32
     x = img.astype(f32) * f32(rng.uniform(0.6, 1.4)) * rng.uniform(0.8, 1.2, 3).astype(f32)
@@ -157,8 +160,21 @@ def colour_augment(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     x = (x - g) * f32(rng.uniform(0.5, 1.5)) + g
     if rng.random() < 0.3:
         x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.2))
-    x += rng.normal(0, rng.uniform(0, 0.04), x.shape).astype(f32)
-    return np.clip(x, 0, 1, out=x)
+    sd = rng.uniform(0, 0.04) if noise_levels is None else \
+        noise_levels[rng.integers(len(noise_levels))]
+    x += rng.normal(0, sd, x.shape).astype(f32)
+    x = np.clip(x, 0, 1, out=x)
+    if jpeg_prob > 0 and rng.random() < jpeg_prob:
+        x = jpeg_roundtrip(x, int(rng.integers(60, 96)))
+    return x
+
+
+def jpeg_roundtrip(img: np.ndarray, quality: int) -> np.ndarray:
+    """(H,W,3) float [0,1] RGB coded as 8-bit JPEG at quality and decoded (float32)."""
+    import cv2
+    u8 = np.round(img * 255).astype(np.uint8)
+    ok, buf = cv2.imencode(".jpg", u8, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return cv2.imdecode(buf, cv2.IMREAD_UNCHANGED).astype(np.float32) / np.float32(255)
 
 
 A = TypeVar("A", np.ndarray, torch.Tensor)
@@ -222,12 +238,14 @@ class RoiDataset:
     def __init__(self, root: Path, instances: list[Instance], models: dict[int, ObjectModel],
                  classes: list[int], in_res: int, aug: bool = True, bg_prob: float = 0.5,
                  colour_prob: float = 0.8, real_bgs: RealBackgrounds | None = None,
-                 bg_real_ratio: float = 0.0):
+                 bg_real_ratio: float = 0.0, noise_levels: np.ndarray | None = None,
+                 jpeg_prob: float = 0.0):
         self.root, self.items, self.models = Path(root), instances, models
         self.classes, self.in_res, self.out_res = classes, in_res, in_res // 4
         self.aug, self.bg_prob, self.colour_prob = aug, bg_prob, colour_prob
         self.real_bgs = real_bgs if bg_real_ratio > 0 else None
         self.bg_real_ratio = bg_real_ratio
+        self.noise_levels, self.jpeg_prob = noise_levels, jpeg_prob
         self.bop = io.BopDataset(self.root, must_exist=False)
 
     def __len__(self) -> int:
@@ -274,7 +292,7 @@ class RoiDataset:
             fg = groi.crop(full.astype(np.uint8), cw, s, self.in_res, nearest=True) > 0
             roi = np.where(fg[..., None], roi, self.background(rng))
         if rng is not None and self.aug and rng.random() < self.colour_prob:
-            roi = colour_augment(roi, rng)
+            roi = colour_augment(roi, rng, self.noise_levels, self.jpeg_prob)
         return RoiBatch(
             roi=roi.transpose(2, 0, 1),
             coord2d=groi.crop(coord2d(w, h)[y0:y1, x0:x1], cw, s, out_r,

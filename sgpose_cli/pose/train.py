@@ -31,6 +31,7 @@ from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import (RoiBatch, RoiDataset, index_instances, load_models,
                                   real_backgrounds)
 from sgpose_cli.pose.losses import gdrn_losses, predicted_pose
+from sgpose_cli.pose.photometric import PhotometricStats, measure
 from sgpose_cli.pose.net import GDRNet, NetShape
 
 
@@ -97,12 +98,7 @@ class PoseTraining:
                                                              f"{classes}")
         self.syn, self.val = split_val(syn, cfg)
         self.real = index_instances(self.root, ["train_real"], classes)
-        real_bgs = real_backgrounds(self.root) if cfg.bg_real_ratio > 0 else None
-        mk = lambda items, aug: RoiDataset(self.root, items, self.models, classes,  # noqa: E731
-                                           cfg.in_res, aug, cfg.bg_prob, cfg.colour_prob,
-                                           real_bgs, cfg.bg_real_ratio)
-        self.ds_syn, self.ds_real, self.ds_val = mk(self.syn, True), mk(self.real, True), \
-            mk(self.val, False)
+        self._datasets(cfg, classes)
         torch.manual_seed(cfg.seed)
         self.net = GDRNet(net_shape(cfg, len(classes))).to(self.dev)
         # fused: one kernel over every tensor (the per-tensor loop cost 14 ms of a 200 ms step)
@@ -117,6 +113,27 @@ class PoseTraining:
                        for o, m in self.models.items()}
         self.syms = {o: torch.as_tensor(m.symmetries, dtype=torch.float32, device=self.dev)
                      for o, m in self.models.items()}
+
+    def _datasets(self, cfg: PoseConfig, classes: list[int]) -> None:
+        """The synthetic, real and validation ROI datasets; with `noise = "views"`, first the
+        photometric statistics of the plain real and synthetic ROIs (`photometric`)."""
+        real_bgs = real_backgrounds(self.root) if cfg.bg_real_ratio > 0 else None
+
+        def mk(items: list, aug: bool, levels: np.ndarray | None = None) -> RoiDataset:
+            return RoiDataset(self.root, items, self.models, classes, cfg.in_res, aug,
+                              cfg.bg_prob, cfg.colour_prob, real_bgs, cfg.bg_real_ratio,
+                              levels, cfg.jpeg_prob)
+        self.photometric: PhotometricStats | None = None
+        levels = real_levels = None
+        if cfg.noise == "views":
+            if not self.real:
+                raise InvalidInputError(self.root / "train_real", "noise = \"views\" needs "
+                                        "real images (export-bop --include-real)", key="noise")
+            self.photometric = measure(mk(self.real, False), mk(self.syn, False), seed=cfg.seed)
+            levels = self.photometric.noise_levels()
+            real_levels = np.zeros(1)       # the real ROIs have their own noise
+        self.ds_syn, self.ds_real, self.ds_val = mk(self.syn, True, levels), \
+            mk(self.real, True, real_levels), mk(self.val, False)
 
     def _parallel(self) -> torch.nn.Module:
         """The module the training steps call: the network, wrapped in DDP under torchrun."""
