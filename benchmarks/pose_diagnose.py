@@ -1,7 +1,9 @@
 """Which part of a trained pose network fails, on held-back synthetic ROIs beside real ones.
 
 Per instance, with the GT visible box as the ROI (the `eval --oracle-boxes` box) and the GT
-pose: the visible-mask IoU of the predicted mask (at map resolution); the median reprojection
+pose: the visible-mask IoU of the predicted mask (at map resolution); the predicted full
+mask's area over the GT full mask's (the silhouette the refiner fits: a ratio a puts the
+refined object about sqrt(a) too near); the median reprojection
 error, under the GT pose, of the predicted 2D-3D correspondences inside the predicted and GT
 visible masks (px: how good the dense XYZ is); the rotation error of Patch-PnP and of
 PnP-RANSAC on those correspondences (deg, the least over the object's symmetries); the
@@ -34,13 +36,14 @@ from sgpose_cli.pose.infer import PoseModel, forward_roi, load_model
 from sgpose_cli.pose.train import split_val
 
 
-def instance_metrics(model: PoseModel, img: np.ndarray, vis_gt: np.ndarray, it,
-                     syms: np.ndarray) -> dict[str, float]:
+def instance_metrics(model: PoseModel, img: np.ndarray, vis_gt: np.ndarray,
+                     full_gt: np.ndarray, it, syms: np.ndarray) -> dict[str, float]:
     """The diagnostics of one instance, its GT visible box as the ROI."""
     f = forward_roi(model, img, it.K, it.obj_id, it.bbox_visib)
     m = model.cfg.in_res // 4
-    gt = groi.crop(vis_gt.astype(np.uint8), f["center"], f["scale"], m, nearest=True) > 0
-    return roi_diagnostics(f, gt, it.K, it.R, it.t, syms)
+    cut = lambda a: groi.crop(a.astype(np.uint8), f["center"], f["scale"], m,  # noqa: E731
+                              nearest=True) > 0
+    return roi_diagnostics(f, cut(vis_gt), it.K, it.R, it.t, syms, cut(full_gt))
 
 
 def diagnose(model: PoseModel, root: Path, items: list, syms: dict) -> dict[int, dict]:
@@ -51,7 +54,8 @@ def diagnose(model: PoseModel, root: Path, items: list, syms: dict) -> dict[int,
             key = (it.split, it.scene, it.im_id)
             img = io.read_image(ds.rgb_path(*key)).astype(np.float32) / 255.0
         vis = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id, visib=True))
-        rows.setdefault(it.obj_id, []).append(instance_metrics(model, img, vis, it,
+        full = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id))
+        rows.setdefault(it.obj_id, []).append(instance_metrics(model, img, vis, full, it,
                                                                syms[it.obj_id]))
     return {o: {"n": len(rs), **{k: finite_stat(np.median, [r[k] for r in rs]) for k in KEYS}}
             for o, rs in rows.items()}

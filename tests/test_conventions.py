@@ -163,7 +163,8 @@ def test_mask_iou_of_two_empty_masks_is_one_everywhere_it_is_used():
     a[2:4, 2:6] = True
     assert mask_iou(e, e) == 1.0 and mask_iou(a, e) == 0.0 and mask_iou(a, a) == 1.0
     assert mask_iou(a, e, ignore=a) == 1.0                 # only ignored pixels differ
-    f = {"vis": np.zeros((8, 8)), "xyz": np.zeros((8, 8, 3)), "uv": np.zeros((8, 8, 2)),
+    f = {"vis": np.zeros((8, 8)), "full": np.zeros((8, 8)), "xyz": np.zeros((8, 8, 3)),
+         "uv": np.zeros((8, 8, 2)),
          "R": np.eye(3), "t": np.array([0, 0, 1.0])}
     d = roi_diagnostics(f, e, K_FULL, np.eye(3), np.array([0, 0, 1.0]), np.eye(3)[None])
     assert d["mask_iou"] == 1.0

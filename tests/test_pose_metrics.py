@@ -96,7 +96,8 @@ def _exact_roi(R_gt, t_gt, m=16):
     depth = t_gt[2] + 0.05 * (rays[..., 0] - rays[..., 0].mean())     # m, a tilted plane
     P = rays * (depth / rays[..., 2])[..., None]
     xyz = (P - t_gt) @ R_gt                                             # camera -> model
-    return {"vis": np.ones((m, m)), "xyz": xyz, "uv": uv, "R": R_gt.copy(), "t": t_gt.copy()}
+    return {"vis": np.ones((m, m)), "full": np.ones((m, m)), "xyz": xyz, "uv": uv,
+            "R": R_gt.copy(), "t": t_gt.copy()}
 
 
 def test_roi_diagnostics_against_known_errors():
@@ -109,6 +110,10 @@ def test_roi_diagnostics_against_known_errors():
     d = roi_diagnostics(f, gt, K, R_gt, t_gt, syms[:1])
     assert d["mask_iou"] == 1.0 and d["corr_px"] < 1e-9 and d["rot_deg"] < 1e-6
     assert d["rot_ransac_deg"] < 0.01 and d["centre_px"] < 1e-9 and d["depth_mm"] < 1e-9
+    assert np.isnan(d["full_area"])                                     # no GT full mask
+    half = np.zeros((16, 16), bool)
+    half[:, :8] = True
+    assert roi_diagnostics(f, gt, K, R_gt, t_gt, syms[:1], half)["full_area"] == 2.0
     f2 = dict(f, uv=f["uv"] + [3.0, 4.0], t=t_gt + [0.0, 0.0, 0.02],
               R=R_gt @ axis_angle_matrix(np.radians(30), [0, 1.0, 0]))
     f2["vis"] = f["vis"].copy()

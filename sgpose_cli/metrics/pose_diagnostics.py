@@ -11,7 +11,8 @@ from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.metrics.masks import mask_iou
 from sgpose_cli.pose.geometry import pnp_ransac
 
-DIAGNOSTICS = ("mask_iou", "corr_px", "rot_deg", "rot_ransac_deg", "centre_px", "depth_mm")
+DIAGNOSTICS = ("mask_iou", "full_area", "corr_px", "rot_deg", "rot_ransac_deg", "centre_px",
+               "depth_mm")
 
 
 def sym_rot_err(R: np.ndarray, R_gt: np.ndarray, syms: np.ndarray) -> float:
@@ -20,16 +21,22 @@ def sym_rot_err(R: np.ndarray, R_gt: np.ndarray, syms: np.ndarray) -> float:
 
 
 def roi_diagnostics(f: dict, gt_vis: np.ndarray, K: np.ndarray, R_gt: np.ndarray,
-                    t_gt: np.ndarray, syms: np.ndarray) -> dict[str, float]:
+                    t_gt: np.ndarray, syms: np.ndarray, gt_full: np.ndarray | None = None
+                    ) -> dict[str, float]:
     """DIAGNOSTICS of one ROI; f: `pose.infer.forward_roi`'s dict (vis (M,M), xyz (M,M,3) m,
     uv (M,M,2) px, R, t m), gt_vis (M,M) bool the GT visible mask in the same ROI, t_gt (3,) m.
-    mask_iou of vis > 0.5; corr_px the median distance between each predicted pixel and its
-    predicted model point projected with the GT pose, inside both masks; rot_deg (Patch-PnP)
+    mask_iou of vis > 0.5; full_area the area of the predicted full mask (full > 0.5) over
+    gt_full's (M,M bool; nan without it or when it is empty): a silhouette fitted to a mask
+    that is a times too large puts the object about sqrt(a) too near; corr_px the median
+    distance between each predicted pixel and its predicted model point projected with the GT
+    pose, inside both masks; rot_deg (Patch-PnP)
     and rot_ransac_deg (PnP-RANSAC on those correspondences, nan below 6 or without 4 inliers)
     least over the symmetries; centre_px between the projected translations; depth_mm."""
     pred = f["vis"] > 0.5
     both = pred & gt_vis
+    n_full = int(gt_full.sum()) if gt_full is not None else 0
     out = {"mask_iou": mask_iou(pred, gt_vis),
+           "full_area": float((f["full"] > 0.5).sum() / n_full) if n_full else float("nan"),
            "corr_px": float("nan"), "rot_deg": sym_rot_err(f["R"], R_gt, syms),
            "rot_ransac_deg": float("nan"),
            "centre_px": float(np.linalg.norm(project_centre(K, f["t"]) - project_centre(K, t_gt))),
