@@ -109,6 +109,22 @@ def test_recovery_holds_with_an_occluder_and_its_mask(recon_ws, example_root):
     assert deg < 1.0 and mm < 2.0, (deg, mm)
 
 
+def test_held_depth_keeps_the_start_depth_and_recovers_the_rest(recon_ws, example_root):
+    """hold_depth (eval --model --refine with net_mask_depth false): t_z of the start is kept
+    to the float, the in-plane shift and the rotation are still recovered."""
+    s, obs, R, t = _scene(recon_ws, example_root, 0)
+    Rp = _perturb(R, t, 6.0, 0.0, 1)[0]
+    tp = t + np.array([0.008, -0.006, 0.0])               # lateral only: the depth is right
+    held = Observation(obs.image, obs.K, obs.visib, obs.full, hold_depth=True)
+    out = refine_pose(s, held, [(Rp, tp)], RefineConfig())
+    deg, mm = _err(out.R, out.t, R, t)
+    assert out.t[2] == pytest.approx(tp[2], abs=1e-12)
+    assert deg < 1.5 and mm < 2.0, (deg, mm)
+    far = tp + np.array([0.0, 0.0, 0.02])                 # a wrong depth stays wrong
+    out = refine_pose(s, held, [(Rp, far)], RefineConfig())
+    assert out.t[2] == pytest.approx(far[2], abs=1e-12)
+
+
 def test_an_exact_pose_stays_with_and_without_masks(recon_ws, example_root):
     """With masks it stays to 0.5 deg / 1 mm; without any, the photometric term alone leaves
     the depth weakly held (docs/refine.md): it stays well inside ADD 0.1 d (12.6 mm here)."""

@@ -77,7 +77,8 @@ def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray,
     if alt is not None:
         hyps.append((alt[0], np.asarray(alt[1], float).ravel()))
     vis, full = image_masks(f, *img_f.shape[:2])
-    r = refine_pose(refiner.objects[o], Observation(img_f, K, vis, full), hyps, refiner.cfg)
+    obs = Observation(img_f, K, vis, full, hold_depth=not refiner.cfg.net_mask_depth)
+    r = refine_pose(refiner.objects[o], obs, hyps, refiner.cfg)
     e["R"], e["t"], e["time_s"] = r.R, r.t * 1000.0, e["time_s"] + r.seconds
 
 

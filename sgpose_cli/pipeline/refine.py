@@ -144,7 +144,8 @@ def refine_scene(ctx: StepContext, ds: io.BopDataset, split: str, scene, ests: l
                 continue
             s = objects[o]
             vis, full = masks.get(scene, im, o, img, K, projected_box(s, K, R, t), t)
-            r = refine_pose(s, Observation(img, K, vis, full, dmap), [(R, t)], cfg,
+            hold = masks.kind == "network" and not cfg.net_mask_depth
+            r = refine_pose(s, Observation(img, K, vis, full, dmap, hold), [(R, t)], cfg,
                             use_depth=dmap is not None)
             seconds += r.seconds
             rows.append({**e, "R": r.R, "t": (r.t * 1000.0).reshape(3, 1)})

@@ -56,6 +56,7 @@ class Observation:
     visib: np.ndarray | None = None   # (H,W) float32 visible-mask probability
     full: np.ndarray | None = None    # (H,W) float32 full (amodal) mask probability
     depth: np.ndarray | None = None   # (H,W) float32 z-depth (m), 0 where none
+    hold_depth: bool = False          # keep the start's depth even with masks
 
 
 @dataclass
@@ -184,6 +185,7 @@ class _Level:
         self.cr = crops(obs, self.fr, self.blur)
         self.p0 = params_of(R, t, R0, t0, obs.K, self.fr)    # this level's start from the init
         self.masked = obs.visib is not None or obs.full is not None
+        self.hold_depth = obs.hold_depth or not self.masked    # without masks depth is held
         self.sigma = (cfg.prior_px if self.masked else cfg.nomask_prior_px) * self.fr.ratio
         self.n = float(self.fr.size ** 2)
         self.renders = 0
@@ -253,8 +255,8 @@ class _Level:
 def _jacobian(lv: _Level, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     """(N,6) forward differences of the weighted residuals at p (6 renders)."""
     h = lv.cfg.step_px
-    cols = [(lv.vector(*lv.raw(p + h * e)) - r) / h if i < 5 or lv.masked else np.zeros_like(r)
-            for i, e in enumerate(np.eye(6))]     # without masks the depth is held
+    cols = [(lv.vector(*lv.raw(p + h * e)) - r) / h if i < 5 or not lv.hold_depth
+            else np.zeros_like(r) for i, e in enumerate(np.eye(6))]
     return np.stack(cols, 1)
 
 
@@ -278,7 +280,7 @@ def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
         r2 = lv.vector(*s2)
         c2 = lv.cost(r2, p + step)
         J = J + np.outer(r2 - r - J @ step, step) / (step @ step)     # Broyden
-        if not lv.masked:
+        if lv.hold_depth:
             J[:, 5] = 0.0
         if c2 < cost:
             p, r, cost, (sil, pho) = p + step, r2, c2, s2
