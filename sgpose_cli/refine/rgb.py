@@ -20,7 +20,8 @@ conditioned as the in-plane terms):
 - photometric: the premultiplied render - the image inside the visible mask; without any mask,
   the render composited over the image - the image, so the background cancels;
 - Cauchy weights on the photometric residuals (IRLS), and a prior toward the initial pose
-  (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`, depth held);
+  (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`, depth held,
+  as with `Observation.hold_depth`);
 - the render-domain bias (`_Level.rebias`) subtracted from every render, re-estimated
   whenever the pose has moved `rebias_px`.
 
