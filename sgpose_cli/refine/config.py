@@ -51,11 +51,13 @@ class RefineConfig:
     prior_px: float = 8.0
     """Width of the prior toward the initial pose, per parameter, in ROI px at resolution 1
     (scaled with each level's)."""
-    net_mask_depth: bool = True
-    """With our network's masks (`eval --model --refine`, `refine --model`), fit the depth to
-    its full mask too; false holds the start pose's depth there and refines the rest, as
-    without masks (a mask whose area is a times the object's puts the fitted object about
-    sqrt(a) too near: `pose_diagnose.py`'s full_area)."""
+    net_mask_depth: bool = False
+    """With our network's masks (`eval --model --refine`, `refine --model`), also fit the
+    depth to its full mask; false (default) keeps the network's depth there and refines the
+    rest, as without masks. A mask whose area is a times the object's puts the fitted object
+    about sqrt(a) too near (`pose_diagnose.py`'s full_area: 0.77-1.08 on real LM-O), and on
+    LM-O at 8,000 iterations fitting the depth took ADD(S)-0.1d from 0.073 to 0.042, keeping it
+    to 0.075 (docs/refine.md)."""
     nomask_prior_px: float = 2.0
     """The prior's width without any mask, where depth is also held: the photometric term
     alone pulls real images' poses away (the render's colours are not the image's)."""
