@@ -145,10 +145,11 @@ def train(ctx: StepContext, root: Path, out: Path, cfg: PoseConfig, classes: lis
     from sgpose_cli.pose.train import PoseTraining, ckpt_file
 
     main = distributed.is_main()
-    if ctx.force and main:      # a forced run starts over, also past a broken checkpoint
+    # a forced run starts over, also past a broken checkpoint: no rank loads it, and rank 0
+    # drops it only once the inputs have been read and checked (bad input loses nothing)
+    tr = PoseTraining(root, out, cfg, classes, dev, resume=not ctx.force)
+    if ctx.force and main:
         ckpt_file(out).unlink(missing_ok=True)
-    distributed.barrier()
-    tr = PoseTraining(root, out, cfg, classes, dev)
     _size_threads(ctx, max(1, cfg.threads // distributed.local_size()))
     if not main:
         tr.train()

@@ -81,7 +81,7 @@ class PoseTraining:
     """The state of one training run: data, network, optimiser, iteration and log."""
 
     def __init__(self, root: Path, out_dir: Path, cfg: PoseConfig, classes: list[int],
-                 device: torch.device | str = "cpu"):
+                 device: torch.device | str = "cpu", resume: bool = True):
         self.root, self.out, self.cfg, self.classes = Path(root), Path(out_dir), cfg, classes
         self.dev = distributed.rank_device(torch.device(device))
         distributed.init(self.dev, cfg.batch)
@@ -107,7 +107,7 @@ class PoseTraining:
         self.it, self.elapsed, self.log, self.val_log = 0, 0.0, [], []
         self.ckpt = ckpt_file(self.out)
         self.set_aside: Path | None = None
-        self.resumed_at = self._resume()
+        self.resumed_at = self._resume() if resume else 0
         self.train_net = self._parallel()
         self.points = {o: torch.as_tensor(m.points, dtype=torch.float32, device=self.dev)
                        for o, m in self.models.items()}
