@@ -1,11 +1,13 @@
 """train-pose speed: iterations per second of `PoseTraining.train` (lite by default), this tree
 against a baseline revision checked out beside it (`git worktree`), on the same export, in the
-same run, alternating old / new; and how far their loss curves are apart (the same seed, so
+same run, alternating old / new (the whole run, and its steady state: the iterations after the
+first quarter, when the loader processes run and the decoded windows are cached); and how
+far their loss curves are apart (the same seed, so
 equal code gives equal curves). Also the split of one step (loading, forward, loss, backward,
 optimiser) for the new code.
 
 Data: an export of the example dataset's two objects (made first), or `--dataset DIR`.
-Run: .venv/bin/python benchmarks/bench_train.py [--baseline REV] [--iterations 40]
+Run: .venv/bin/python benchmarks/bench_train.py [--baseline REV] [--iterations 120]
      [--repeats 2] [--preset lite] [--dataset WS/bop/NAME]
 """
 
@@ -37,8 +39,10 @@ torch.set_num_threads(cfg.threads)
 t = time.perf_counter()
 tr.train()
 import sgpose_cli
-print(json.dumps({"s_per_it": (time.perf_counter() - t) / n, "file": sgpose_cli.__file__,
-                  "loss": [r["loss"] for r in tr.log]}))
+k = n // 4                  # steady state: after the loader's start and its first reads
+steady = (tr.log[-1]["time_s"] - tr.log[k - 1]["time_s"]) / (n - k) if k else None
+print(json.dumps({"s_per_it": (time.perf_counter() - t) / n, "steady_s_per_it": steady,
+                  "file": sgpose_cli.__file__, "loss": [r["loss"] for r in tr.log]}))
 """
 
 
@@ -81,18 +85,22 @@ def step_split(dataset: Path, preset: str) -> dict:
     t = time.perf_counter()
     batches = [tr.load_batch(i) for i in range(1, 9)]
     load = (time.perf_counter() - t) / 8
+    t = time.perf_counter()
+    batches = [tr.load_batch(i) for i in range(1, 9)]      # the same instances, cached now
+    warm = (time.perf_counter() - t) / 8
     for i in range(3):
         tr.step(i + 1, batches[i])
     t = time.perf_counter()
     for i in range(5):
         tr.step(i + 4, batches[i + 3])
-    return {"load_ms": 1000 * load, "step_ms": 1000 * (time.perf_counter() - t) / 5}
+    return {"load_ms": 1000 * load, "warm_ms": 1000 * warm,
+            "step_ms": 1000 * (time.perf_counter() - t) / 5}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--baseline", default=BASELINE)
-    ap.add_argument("--iterations", type=int, default=40)
+    ap.add_argument("--iterations", type=int, default=120)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--preset", default="lite")
     ap.add_argument("--dataset", type=Path, default=None)
@@ -112,16 +120,21 @@ def main() -> None:
     base = min(r["s_per_it"] for r in res["baseline"])
     print(f"train-pose {a.preset}, {a.iterations} iterations from scratch, best of "
           f"{a.repeats}, {os.cpu_count()} cores; baseline {a.baseline}:")
-    print("| code | ms / iteration | iterations / s | speed-up |\n|---|---|---|---|")
+    steady0 = min(r["steady_s_per_it"] for r in res["baseline"])
+    print("| code | ms / iteration | iterations / s | speed-up | steady ms / iteration | "
+          "steady speed-up |\n|---|---|---|---|---|---|")
     for k, rs in res.items():
         s = min(r["s_per_it"] for r in rs)
-        print(f"| {k} | {1000 * s:.0f} | {1 / s:.2f} | {base / s:.2f}x |")
+        st = min(r["steady_s_per_it"] for r in rs)
+        print(f"| {k} | {1000 * s:.0f} | {1 / s:.2f} | {base / s:.2f}x | {1000 * st:.0f} | "
+              f"{steady0 / st:.2f}x |")
     la, lb = res["baseline"][0]["loss"], res["this tree"][0]["loss"]
     diff = max(abs(x - y) / abs(x) for x, y in zip(la, lb))
     print(f"loss curves: max relative difference {diff:.1e} over {len(la)} iterations "
           f"(first {la[0]:.6f} / {lb[0]:.6f}, last {la[-1]:.6f} / {lb[-1]:.6f})")
     sp = step_split(dataset, a.preset)
-    print(f"this tree, one step: batch loading {sp['load_ms']:.0f} ms on one thread, "
+    print(f"this tree, one step: batch loading {sp['load_ms']:.0f} ms on one thread "
+          f"({sp['warm_ms']:.0f} ms from cached windows), "
           f"forward + loss + backward + AdamW {sp['step_ms']:.0f} ms on "
           f"{__import__('torch').get_num_threads()} threads")
 

@@ -80,7 +80,7 @@ def autocast(dev: torch.device) -> Iterator[None]:
         yield
 
 
-RUNTIME_KEYS = ("device", "loader_workers")
+RUNTIME_KEYS = ("device", "loader_workers", "loader_cache_mb")
 """Config keys that say where and how fast a run computes, not what: never hashed."""
 
 

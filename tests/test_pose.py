@@ -3,6 +3,7 @@ resumes to the same next loss, the written CSV scores as eval --results scores i
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from dataclasses import replace
@@ -190,3 +191,54 @@ def test_train_pose_bad_inputs(run_cli, example_export, tmp_path):
     res = run_cli("-w", ws, "eval", "--dataset", ds, "--model", tmp_path / "nope",
                   "--oracle-boxes")
     assert res.code == 3 and "model.pt" in res.err
+
+
+def test_cached_windows_give_the_same_batches_within_their_budget(example_export, tmp_path):
+    """The loader's decoded-window cache (loader_cache_mb) changes no sample, augmented or
+    plain, and holds no more than its budget."""
+    root = example_export / "bop/example"
+    cfg = replace(pose_preset("tiny"), iterations=5)
+    plain = PoseTraining(root, tmp_path / "a", replace(cfg, loader_cache_mb=0.0), [1, 2])
+    cached = PoseTraining(root, tmp_path / "b", replace(cfg, loader_cache_mb=64.0), [1, 2])
+    small = PoseTraining(root, tmp_path / "c", replace(cfg, loader_cache_mb=1.0), [1, 2])
+    for it in list(range(1, 40)) + list(range(1, 10)):      # the second pass reads the cache
+        a, b, c = (t.load_batch(it) for t in (plain, cached, small))
+        for f in dataclasses.fields(a):
+            assert torch.equal(getattr(a, f.name), getattr(b, f.name)), f.name
+            assert torch.equal(getattr(a, f.name), getattr(c, f.name)), f.name
+    assert not plain.ds_syn.cache and len(cached.ds_syn.cache) > 10
+    assert 0 < small.ds_syn.cache_bytes <= 2 ** 20 < cached.ds_syn.cache_bytes
+
+
+def test_channels_last_and_the_stem_order_keep_the_networks_numbers():
+    """The training network runs channels-last with its stem's ReLU after the pooling: the
+    outputs and gradients of the plain layout and of the ReLU-before-pooling stem agree to
+    float rounding (the stem's exactly)."""
+    import copy
+
+    import torch.nn as nn
+
+    from sgpose_cli.pose.net import GDRNet, NetShape
+    torch.manual_seed(0)
+    net = GDRNet(NetShape(widths=(16, 32, 64, 128), head_ch=16, pnp_ch=16, fc=(32, 16),
+                          regions=8, in_res=64))
+    x, c2, cls = torch.rand(2, 3, 64, 64), torch.rand(2, 2, 16, 16), torch.zeros(2, dtype=int)
+    cl = copy.deepcopy(net).to(memory_format=torch.channels_last)
+
+    def run(n, xx):
+        out = n(xx, c2, cls)
+        sum(v.pow(2).mean() for v in out.values()).backward()
+        return out, [p.grad for p in n.parameters()]
+    (o1, g1), (o2, g2) = run(net, x), run(cl, x.contiguous(memory_format=torch.channels_last))
+    for k in o1:
+        assert torch.allclose(o1[k], o2[k], rtol=1e-4, atol=1e-5), k
+    for a, b in zip(g1, g2):
+        assert torch.allclose(a, b, rtol=1e-3, atol=1e-5)
+    stem = net.backbone.stem
+    old = nn.Sequential(stem[0], stem[1], nn.ReLU(), nn.MaxPool2d(3, 2, 1))
+    xs = torch.randn(2, 3, 32, 32, requires_grad=True)
+    ya, yb = stem(xs), old(xs)
+    assert torch.equal(ya, yb)
+    ga, = torch.autograd.grad(ya.sum(), xs)
+    gb, = torch.autograd.grad(yb.sum(), xs)
+    assert torch.equal(ga, gb)

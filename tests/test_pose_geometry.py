@@ -132,3 +132,21 @@ def test_a_crop_of_the_roi_window_equals_the_crop_of_the_whole_image():
                            (85, 45, 130, 90)):
         win = xyz_crop.full_map(crop, y1 - y0, x1 - x0, origin=(x0, y0))
         assert np.array_equal(win, full[y0:y1, x0:x1])
+
+
+def test_roi_bound_holds_every_roi_window_the_zoom_in_draws():
+    """The loader keeps `roi_bound`'s window per instance: every augmented ROI's window
+    (`roi_box` draws, `roi_window`) lies inside it, at the image borders too."""
+    rng = np.random.default_rng(1)
+    W, H = 640, 480
+    for _ in range(400):
+        w, h = rng.uniform(5, 400, 2)
+        box = np.array([rng.uniform(-50, W - 5), rng.uniform(-50, H - 5), w, h])
+        from sgpose_cli.geometry.camera import clip_xywh
+        box = clip_xywh(box, W, H)
+        b0, b1, b2, b3 = pg.roi_bound(box, (W, H))
+        assert 0 <= b0 < b2 <= W and 0 <= b1 < b3 <= H
+        for r in (None, *(rng for _ in range(20))):
+            c, s = pg.roi_box(box, (W, H), r)
+            x0, y0, x1, y1 = groi.roi_window(c, s, W, H)
+            assert b0 <= x0 and b1 <= y0 and x1 <= b2 and y1 <= b3, (box, c, s)

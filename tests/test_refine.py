@@ -258,3 +258,20 @@ def test_coverage_render_has_the_objects_area_where_a_native_render_is_wider():
     # factor 1 is the plain render thresholded
     plain = render_roi(s, R, t, K, 64)["alpha"] > 0.5
     assert np.array_equal(render_coverage(s, R, t, K, 64, 1, 0.5)["alpha"] > 0.5, plain)
+
+
+def test_rgbd_keeps_the_measured_depth_where_a_dilated_mask_would_pull_it(recon_ws,
+                                                                           example_root):
+    """Masks 2 px too wide make the silhouette fit put the object too near; with the depth as
+    a residual (RGB-D) the refinement keeps the measured depth and still recovers the pose."""
+    import cv2
+    s, obs, R, t = _scene(recon_ws, example_root, 3)
+    grow = lambda m: cv2.dilate(m, np.ones((5, 5), np.uint8))  # noqa: E731
+    wide = Observation(obs.image, obs.K, grow(obs.visib), grow(obs.full), obs.depth)
+    Rp, tp = _perturb(R, t, 8.0, 20.0, 7)
+    rgb = refine_pose(s, wide, [(Rp, tp)], RefineConfig())
+    rgbd = refine_pose(s, wide, [(Rp, tp)], RefineConfig(), use_depth=True)
+    _, mm_rgb = _err(rgb.R, rgb.t, R, t)
+    deg, mm = _err(rgbd.R, rgbd.t, R, t)
+    assert t[2] - rgb.t[2] > 0.01, (t[2], rgb.t[2])       # the wide mask pulls RGB nearer
+    assert deg < 1.0 and mm < 2.0 and mm < mm_rgb / 2, (deg, mm, mm_rgb)

@@ -76,6 +76,9 @@ class PoseConfig:
     the CPU they run at the lowest priority (nice 19), so they fill the cycles the training
     threads leave idle instead of taking theirs (2 cores: 242 against 288 ms per lite
     iteration with the thread, `benchmarks/bench_train.py`)."""
+    loader_cache_mb: float = 1024.0
+    """Decoded image windows (the part of an instance's image, masks and XYZ crop that its
+    ROIs read) that each loading process keeps, MB; 0 decodes every sample's files."""
 
     def problems(self) -> list[tuple[str, str]]:
         """(key, message) for values training cannot use."""
@@ -94,7 +97,8 @@ class PoseConfig:
                  ("val_frac", 0 <= self.val_frac < 1, "in [0, 1)"),
                  ("checkpoint_every", self.checkpoint_every >= 1, "at least 1"),
                  ("val_every", self.val_every >= 1, "at least 1"),
-                 ("loader_workers", self.loader_workers >= -1, ">= -1")]
+                 ("loader_workers", self.loader_workers >= -1, ">= -1"),
+                 ("loader_cache_mb", self.loader_cache_mb >= 0, ">= 0")]
         return rule_problems(self, rules)
 
 

@@ -231,6 +231,31 @@ class RoiBatch(Generic[A]):
         return len(self.cls)
 
 
+@dataclass
+class ImageWindow:
+    """The decoded part of an instance's files that every ROI drawn for it reads
+    (`pose.geometry.roi_bound`): RGB, masks from (x0, y0) of a width x height image, and the
+    XYZ crop as stored."""
+
+    x0: int
+    y0: int
+    width: int
+    height: int
+    rgb: np.ndarray         # (h,w,3) uint8
+    vis: np.ndarray         # (h,w) bool visible mask
+    full: np.ndarray        # (h,w) bool full mask
+    xyz: dict               # the xyz_crop file ({"xyz_crop", "xyxy"})
+
+    @property
+    def nbytes(self) -> int:
+        return self.rgb.nbytes + self.vis.nbytes + self.full.nbytes + \
+            self.xyz["xyz_crop"].nbytes
+
+    def holds(self, x0: int, y0: int, x1: int, y1: int) -> bool:
+        return self.x0 <= x0 and self.y0 <= y0 and x1 <= self.x0 + self.rgb.shape[1] and \
+            y1 <= self.y0 + self.rgb.shape[0]
+
+
 class RoiDataset:
     """ROI samples of an export's instances; `sample(i, rng)` gives one, augmented when rng is
     given (training) and plain at test."""
@@ -239,7 +264,7 @@ class RoiDataset:
                  classes: list[int], in_res: int, aug: bool = True, bg_prob: float = 0.5,
                  colour_prob: float = 0.8, real_bgs: RealBackgrounds | None = None,
                  bg_real_ratio: float = 0.0, noise_levels: np.ndarray | None = None,
-                 jpeg_prob: float = 0.0):
+                 jpeg_prob: float = 0.0, cache_mb: float = 0.0):
         self.root, self.items, self.models = Path(root), instances, models
         self.classes, self.in_res, self.out_res = classes, in_res, in_res // 4
         self.aug, self.bg_prob, self.colour_prob = aug, bg_prob, colour_prob
@@ -247,6 +272,10 @@ class RoiDataset:
         self.bg_real_ratio = bg_real_ratio
         self.noise_levels, self.jpeg_prob = noise_levels, jpeg_prob
         self.bop = io.BopDataset(self.root, must_exist=False)
+        # decoded windows by instance, kept until cache_mb is full (each loading process has
+        # its own): PNG and JPEG decoding was half of a batch's loading
+        self.cache: dict[int, ImageWindow] = {}
+        self.cache_budget, self.cache_bytes = int(cache_mb * 2 ** 20), 0
 
     def __len__(self) -> int:
         return len(self.items)
@@ -260,25 +289,49 @@ class RoiDataset:
         img = got[0] if got is not None else procedural(rng, self.in_res, self.in_res)
         return img.astype(np.float32) / 255.0
 
+    def window(self, i: int, need: tuple[int, int, int, int] | None = None) -> ImageWindow:
+        """Instance i's decoded window (`ImageWindow`): from the cache, else read, and kept
+        while the budget lasts; `need` (x0, y0, x1, y1) a part that must lie inside it."""
+        got = self.cache.get(i)
+        if got is not None and (need is None or got.holds(*need)):
+            return got
+        it, ds = self.items[i], self.bop
+        img8 = io.read_image(ds.rgb_path(it.split, it.scene, it.im_id))
+        h, w = img8.shape[:2]
+        x0, y0, x1, y1 = pg.roi_bound(clip_xywh(it.bbox_obj, w, h), (w, h))
+        if need is not None:           # never reached with roi_box's draws: a safe fallback
+            x0, y0, x1, y1 = min(x0, need[0]), min(y0, need[1]), max(x1, need[2]), \
+                max(y1, need[3])
+        win = (slice(y0, y1), slice(x0, x1))
+        out = ImageWindow(x0, y0, w, h, img8[win].copy(),
+                          io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id,
+                                                    visib=True))[win].copy(),
+                          io.read_mask(ds.mask_path(it.split, it.scene, it.im_id,
+                                                    it.gt_id))[win].copy(),
+                          xyz_crop.load(ds.xyz_crop_path(it.split, it.scene, it.im_id,
+                                                         it.gt_id)))
+        if need is None and self.cache_bytes + out.nbytes <= self.cache_budget:
+            self.cache[i] = out
+            self.cache_bytes += out.nbytes
+        return out
+
     def sample(self, i: int, rng: np.random.Generator | None) -> RoiBatch[np.ndarray]:
         """One ROI's inputs and targets (numpy, no batch axis). Only the image window the ROI
         reads (`geometry.roi.roi_window`) is converted and pasted: the same crops as from
         the whole image, at a fraction of the work."""
         it = self.items[i]
-        ds = self.bop
-        img8 = io.read_image(ds.rgb_path(it.split, it.scene, it.im_id))
-        h, w = img8.shape[:2]
+        wi = self.window(i)
+        w, h = wi.width, wi.height
         box = clip_xywh(it.bbox_obj, w, h)                   # amodal, clipped to the image
         c, s = pg.roi_box(box, (w, h), rng if self.aug else None)
         x0, y0, x1, y1 = groi.roi_window(c, s, w, h)
+        if not wi.holds(x0, y0, x1, y1):
+            wi = self.window(i, (x0, y0, x1, y1))
         cw = c - np.array([x0, y0], float)                   # the ROI centre in the window
-        img = img8[y0:y1, x0:x1].astype(np.float32) / 255.0
-        vis = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id,
-                                        visib=True))[y0:y1, x0:x1]
-        full = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id))[y0:y1, x0:x1]
-        xyz = xyz_crop.full_map(xyz_crop.load(ds.xyz_crop_path(it.split, it.scene, it.im_id,
-                                                                it.gt_id)),
-                                y1 - y0, x1 - x0, origin=(x0, y0))
+        win = (slice(y0 - wi.y0, y1 - wi.y0), slice(x0 - wi.x0, x1 - wi.x0))
+        img = wi.rgb[win].astype(np.float32) / 255.0
+        vis, full = wi.vis[win], wi.full[win]
+        xyz = xyz_crop.full_map(wi.xyz, y1 - y0, x1 - x0, origin=(x0, y0))
         m = self.models[it.obj_id]
         out_r = self.out_res
         xyz_roi = groi.crop(xyz, cw, s, out_r, nearest=True)

@@ -97,6 +97,20 @@ def roi_box(bbox_xywh: np.ndarray, im_wh: tuple[int, int], rng: np.random.Genera
     return c, float(min(s * pad, max(im_wh)))
 
 
+def roi_bound(bbox_xywh: np.ndarray, im_wh: tuple[int, int], scale_ratio: float = 0.25,
+              shift_ratio: float = 0.25, pad: float = 1.5) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1), end exclusive: an image window holding `geometry.roi.roi_window` of
+    every ROI that `roi_box` can draw for the box (the largest scale at the extreme shifts),
+    so that a loader can keep that part of an image for all of an instance's samples."""
+    x, y, w, h = (float(v) for v in bbox_xywh)
+    half = 0.5 * min(max(w, h) * (1 + scale_ratio) * pad, max(im_wh))
+    reach = np.abs([w, h]) * shift_ratio + half
+    lo, hi = np.array([x + w / 2, y + h / 2]) - reach, np.array([x + w / 2, y + h / 2]) + reach
+    x0, y0 = (int(np.clip(np.floor(v) - 2, 0, n - 1)) for v, n in zip(lo, im_wh))
+    x1, y1 = (int(np.clip(np.ceil(v) + 3, a + 1, n)) for v, a, n in zip(hi, (x0, y0), im_wh))
+    return x0, y0, x1, y1
+
+
 def pnp_ransac(xyz: np.ndarray, uv: np.ndarray, K: np.ndarray, reproj_px: float = 3.0,
                iterations: int = 100, seed: int = 0) -> tuple[np.ndarray, np.ndarray, int]:
     """(R, t in the units of xyz, inliers) from 2D-3D correspondences: EPnP in RANSAC, then a

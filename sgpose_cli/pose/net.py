@@ -60,8 +60,10 @@ class Backbone(nn.Module):
     def __init__(self, widths: tuple):
         super().__init__()
         w0 = widths[0]
-        self.stem = nn.Sequential(nn.Conv2d(3, w0, 7, 2, 3, bias=False), _gn(w0), nn.ReLU(),
-                                  nn.MaxPool2d(3, 2, 1))
+        # ReLU after the pooling: max and ReLU commute (values and gradients alike), and at a
+        # quarter of the pixels the ReLU costs a quarter (it was a tenth of a CPU step)
+        self.stem = nn.Sequential(nn.Conv2d(3, w0, 7, 2, 3, bias=False), _gn(w0),
+                                  nn.MaxPool2d(3, 2, 1), nn.ReLU())
         layers, cin = [], w0
         for i, w in enumerate(widths):
             layers += [Block(cin, w, 1 if i == 0 else 2), Block(w, w, 1)]

@@ -100,7 +100,10 @@ class PoseTraining:
         self.real = index_instances(self.root, ["train_real"], classes)
         self._datasets(cfg, classes)
         torch.manual_seed(cfg.seed)
-        self.net = GDRNet(net_shape(cfg, len(classes))).to(self.dev)
+        # channels-last: oneDNN's convolutions and GroupNorm run on NHWC without reordering
+        # (12 % of a lite CPU step); the values agree to float rounding
+        self.net = GDRNet(net_shape(cfg, len(classes))).to(self.dev,
+                                                           memory_format=torch.channels_last)
         # fused: one kernel over every tensor (the per-tensor loop cost 14 ms of a 200 ms step)
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
                                      weight_decay=cfg.weight_decay, fused=True)
@@ -122,7 +125,7 @@ class PoseTraining:
         def mk(items: list, aug: bool, levels: np.ndarray | None = None) -> RoiDataset:
             return RoiDataset(self.root, items, self.models, classes, cfg.in_res, aug,
                               cfg.bg_prob, cfg.colour_prob, real_bgs, cfg.bg_real_ratio,
-                              levels, cfg.jpeg_prob)
+                              levels, cfg.jpeg_prob, cfg.loader_cache_mb if aug else 0.0)
         self.photometric: PhotometricStats | None = None
         levels = real_levels = None
         if cfg.noise == "views":
@@ -195,7 +198,8 @@ class PoseTraining:
             g["lr"] = self.cfg.lr * lr_factor(it - 1, self.cfg)
         self.net.train()
         with devices.autocast(self.dev):
-            out = self.train_net(batch.roi, batch.coord2d, batch.cls)
+            out = self.train_net(batch.roi.contiguous(memory_format=torch.channels_last),
+                                 batch.coord2d, batch.cls)
         out = {k: v.float() for k, v in out.items()}
         objs = [self.classes[c] for c in batch.cls.tolist()]
         size = distributed.world()[1]

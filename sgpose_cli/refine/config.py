@@ -58,6 +58,12 @@ class RefineConfig:
     about sqrt(a) too near (`pose_diagnose.py`'s full_area: 0.77-1.08 on real LM-O), and on
     LM-O at 8,000 iterations fitting the depth took ADD(S)-0.1d from 0.073 to 0.042, keeping it
     to 0.075 (docs/refine.md)."""
+    depth_weight: float = 1.0
+    """Weight of the rendered depth against the observed one (RGB-D, `--depth`), whose
+    residuals are in ROI px of the silhouette motion that the same depth error gives; 0 leaves
+    the depth to the ICP before the render-and-compare."""
+    depth_robust_mm: float = 10.0
+    """Scale of the Cauchy weights of the depth residuals (mm): occluders and sensor holes."""
     nomask_prior_px: float = 2.0
     """The prior's width without any mask, where depth is also held: the photometric term
     alone pulls real images' poses away (the render's colours are not the image's)."""
@@ -94,6 +100,8 @@ class RefineConfig:
                  ("photometric_weight", self.photometric_weight >= 0, ">= 0"),
                  ("occluded_weight", self.occluded_weight >= 0, ">= 0"),
                  ("robust_px", self.robust_px > 0, "> 0"), ("prior_px", self.prior_px > 0, "> 0"),
+                 ("depth_weight", self.depth_weight >= 0, ">= 0"),
+                 ("depth_robust_mm", self.depth_robust_mm > 0, "> 0"),
                  ("nomask_prior_px", self.nomask_prior_px > 0, "> 0"),
                  ("damping", self.damping > 0, "> 0"), ("min_step_px", self.min_step_px >= 0,
                                                           ">= 0"),

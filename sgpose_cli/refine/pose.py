@@ -4,7 +4,7 @@ hypothesis first), then the RGB render-and-compare (`rgb.refine_rgb`) from the h
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -17,9 +17,12 @@ from sgpose_cli.refine.rgb import Observation, Refined, refine_rgb
 def refine_pose(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.ndarray,
                 np.ndarray]], cfg: RefineConfig, use_depth: bool = False) -> Refined:
     """The refined pose (R, t m) of an instance from its hypotheses (R, t m), with the time
-    of every stage in `seconds`."""
+    of every stage in `seconds`; `use_depth`: ICP on the observation's depth first, then the
+    depth as a residual of the render-and-compare (else the depth is not read)."""
     t0 = time.perf_counter()
-    if use_depth and obs.depth is not None:
+    if not use_depth:
+        obs = replace(obs, depth=None)
+    elif obs.depth is not None:
         hypotheses = [(r.R, r.t) for r in (refine_icp(s, obs, R, t, cfg) for R, t in hypotheses)
                       if np.isfinite(r.cost)] or hypotheses
     out = refine_rgb(s, obs, hypotheses, cfg)

@@ -19,9 +19,13 @@ conditioned as the in-plane terms):
   hidden (`occluded_weight`);
 - photometric: the premultiplied render - the image inside the visible mask; without any mask,
   the render composited over the image - the image, so the background cancels;
-- Cauchy weights on the photometric residuals (IRLS), and a prior toward the initial pose
-  (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`, depth held,
-  as with `Observation.hold_depth`);
+- depth, where the observation has it (RGB-D): the rendered median depth - the observed one
+  inside the visible mask (without masks, wherever both exist), weighted by the rendered
+  alpha and expressed in ROI px of the silhouette motion that the same depth error gives
+  (r / z per metre), so that a measured depth outweighs a silhouette biased by a pixel;
+- Cauchy weights on the photometric and depth residuals (IRLS), and a prior toward the
+  initial pose (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`,
+  depth held, as with `Observation.hold_depth`, unless there is depth);
 - the render-domain bias (`_Level.rebias`) subtracted from every render, re-estimated
   whenever the pose has moved `rebias_px`.
 
@@ -155,6 +159,15 @@ def crops(obs: Observation, fr: RoiFrame, blur: float = 0.0) -> dict[str, np.nda
     return {"image": cut(obs.image), "visib": cut(obs.visib), "full": cut(obs.full)}
 
 
+def depth_residuals(ren: dict, observed: np.ndarray, px_per_m: float, cfg: RefineConfig
+                    ) -> np.ndarray:
+    """Rendered minus observed depth (ROI px of silhouette motion) where both exist, weighted
+    by the rendered alpha so that a pixel enters as the silhouette reaches it (N,)."""
+    d = ren["depth"]
+    r = np.where((d > 0) & (observed > 0), ren["alpha"] * (d - observed), 0.0)
+    return cfg.depth_weight * px_per_m * r.ravel()
+
+
 def residuals(ren: dict, cr: dict, cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
     """(silhouette, photometric) residuals of a render against the crops, unweighted but for
     the silhouette's occlusion weights (module docstring)."""
@@ -186,13 +199,28 @@ class _Level:
         self.cr = crops(obs, self.fr, self.blur)
         self.p0 = params_of(R, t, R0, t0, obs.K, self.fr)    # this level's start from the init
         self.masked = obs.visib is not None or obs.full is not None
-        self.hold_depth = obs.hold_depth or not self.masked    # without masks depth is held
+        self.depth = self._observed_depth()
+        # without masks, or with masks whose scale is not trusted, the depth is held unless
+        # the observation measures it
+        self.hold_depth = (obs.hold_depth or not self.masked) and self.depth is None
+        self.px_per_m = self.fr.radius / self.t[2]          # silhouette px per metre of depth
         self.sigma = (cfg.prior_px if self.masked else cfg.nomask_prior_px) * self.fr.ratio
         self.n = float(self.fr.size ** 2)
         self.renders = 0
-        self.w_pho = None
+        self.w_pho = self.w_dep = None
         self.last: tuple[np.ndarray, dict] | None = None    # the latest render and its p
         self.rebias(np.zeros(6))
+
+    def _observed_depth(self) -> np.ndarray | None:
+        """The observed depth (m) cut to the frame without resampling between pixels, inside
+        the visible (else full) mask; None without depth or with `depth_weight` 0."""
+        obs = self.obs
+        if obs.depth is None or self.cfg.depth_weight <= 0:
+            return None
+        m = obs.visib if obs.visib is not None else obs.full
+        d = obs.depth if m is None else np.where(m > 0.5, obs.depth, 0.0)
+        return groi.crop(d.astype(np.float32), self.fr.center, self.fr.scale, self.fr.size,
+                         nearest=True).astype(np.float64)
 
     def rebias(self, p: np.ndarray) -> None:
         """Re-estimate the render-domain bias at the pose p: what a render at this level's
@@ -214,6 +242,7 @@ class _Level:
                                     interpolation=cv2.INTER_LINEAR).astype(np.float64)
         self.start = {"alpha": down(hi["alpha"]), "rgb": down(hi["rgb"])}
         self.bias = {k: lo[k] - v for k, v in self.start.items()}
+        self.start_depth = {"alpha": lo["alpha"], "depth": lo["depth"]}
         self.p_ref = np.array(p, np.float64)
 
     def _render(self, p: np.ndarray) -> dict[str, np.ndarray]:
@@ -228,23 +257,28 @@ class _Level:
     def pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return apply(self.R, self.t, p, self.obs.K, self.fr)
 
-    def raw(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(silhouette, photometric) residuals of the pose p, its render less the bias."""
+    def raw(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(silhouette, photometric, depth) residuals of the pose p, its render less the bias
+        (the depth from the render itself; empty without observed depth)."""
         if np.array_equal(p, self.p_ref):
-            ren = self.start
+            ren, out = self.start, self.start_depth
         else:
             out = self._render(p)
             ren = {k: out[k] - b for k, b in self.bias.items()}
         if self.blur > 0:
             ren = {k: _blur(v, self.blur) for k, v in ren.items()}
-        return residuals(ren, self.cr, self.cfg)
+        dep = (np.zeros(0) if self.depth is None else
+               depth_residuals(out, self.depth, self.px_per_m, self.cfg))
+        return (*residuals(ren, self.cr, self.cfg), dep)
 
-    def reweight(self, pho: np.ndarray) -> None:
-        """Cauchy IRLS weights (square roots) of the photometric residuals at this pose."""
+    def reweight(self, pho: np.ndarray, dep: np.ndarray) -> None:
+        """Cauchy IRLS weights (square roots) of the photometric and depth residuals here."""
         self.w_pho = 1.0 / np.sqrt(1.0 + (pho / self.cfg.robust_px) ** 2)
+        scale = self.cfg.depth_weight * self.px_per_m * self.cfg.depth_robust_mm / 1000.0
+        self.w_dep = 1.0 / np.sqrt(1.0 + (dep / scale) ** 2)
 
-    def vector(self, sil: np.ndarray, pho: np.ndarray) -> np.ndarray:
-        return np.concatenate([sil, pho * self.w_pho]) / np.sqrt(self.n)
+    def vector(self, sil: np.ndarray, pho: np.ndarray, dep: np.ndarray) -> np.ndarray:
+        return np.concatenate([sil, pho * self.w_pho, dep * self.w_dep]) / np.sqrt(self.n)
 
     def prior(self, p: np.ndarray) -> np.ndarray:
         return (self.p0 + p) / self.sigma / np.sqrt(self.n)
@@ -266,9 +300,9 @@ def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
     Jacobian is differenced once, then updated by Broyden's rank-one rule from each trial (one
     render a trial), and differenced again after a rejected trial."""
     cfg, p = lv.cfg, np.zeros(6)
-    sil, pho = lv.raw(p)
-    lv.reweight(pho)
-    r = lv.vector(sil, pho)
+    res = lv.raw(p)
+    lv.reweight(*res[1:])
+    r = lv.vector(*res)
     cost, mu = lv.cost(r, p), cfg.damping
     J, fresh = _jacobian(lv, p, r), True
     for _ in range(iterations):
@@ -284,7 +318,7 @@ def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
         if lv.hold_depth:
             J[:, 5] = 0.0
         if c2 < cost:
-            p, r, cost, (sil, pho) = p + step, r2, c2, s2
+            p, r, cost = p + step, r2, c2
             mu, fresh = mu / 3.0, False
             if np.abs(p - lv.p_ref).max() > cfg.rebias_px:
                 lv.rebias(p)                       # the bias moved with the pose (J holds)
