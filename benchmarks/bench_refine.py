@@ -22,11 +22,13 @@ clouds; `--depth off,on` adds the RGB-D refinement (median-depth step and ICP fi
 Run: .venv/bin/python benchmarks/bench_refine.py --workspace WS [--objects ape,cat,driller]
      [--per-object 20] [--starts 0/0,10/30,20/60] [--masks oracle,none] [--depth off[,on]]
      [--dataset DIR --split test|train_pbr] [--cad] [--megapose CSV --image-step 4]
+     [--set KEY=VALUE ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import itertools
 import time
 from pathlib import Path
@@ -43,6 +45,7 @@ from sgpose_cli.pipeline.refine import object_surfels
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.rgb import Observation
+from sgpose_cli.steps.config import with_values
 from sgpose_cli.views.views_file import load_views, views_path
 
 OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
@@ -82,7 +85,8 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
     """Every (source, masks, start) cell over every instance."""
     models = {o: io.load_ply(ds.model_path(o, eval_models=True)) for o in objs}
     info = io.load_models_info(ds.models_dir(True) / "models_info.json")
-    cfg = RefineConfig()
+    cfg = with_values(RefineConfig(), {k: ast.literal_eval(v) for k, v in
+                                       (kv.split("=", 1) for kv in a.set)})
     torch.set_num_threads(cfg.threads)
     starts = [tuple(float(x) for x in s.split("/")) for s in a.starts.split(",")]
     rows, failures = [], []
@@ -240,6 +244,8 @@ def main() -> None:
     ap.add_argument("--cad", action="store_true", help="also the CAD-surfel upper bound")
     ap.add_argument("--megapose", type=Path, default=None, help="MegaPose's LM-O results CSV")
     ap.add_argument("--image-step", type=int, default=4)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a RefineConfig value, e.g. depth_weight=0 (repeatable)")
     a = ap.parse_args()
     if not LMO.is_dir():
         print("skipped: ../shared/data/lmo is absent")

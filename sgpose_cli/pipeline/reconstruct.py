@@ -107,8 +107,9 @@ def run_reconstruct(ctx: StepContext, objs: list[str], cli_values: dict[str, Any
                                             f"select-views --obj {obj_id}` writes it")
             res = reconstruct(load_views(vf), out, cfg, lambda rec: ctx.progress(
                 f"reconstruct {name}", rec["it"], cfg.iterations,
-                f"loss {rec['loss']:.4f} psnr {rec.get('psnr', float('nan')):.1f} "
-                f"surfels {rec['surfels']}"), ply_sh_degree=None if compact_ply else 3,
+                f"loss {rec['loss']:.4f} "
+                + (f"psnr {rec['psnr']:.1f}" if "psnr" in rec else "warped view")
+                + f" surfels {rec['surfels']}"), ply_sh_degree=None if compact_ply else 3,
                               device=dev)
             return {"device": devices.describe(dev),
                     **summary(score(res, eval_model) if eval_model is not None else res.metrics)}

@@ -226,18 +226,26 @@ class _Level:
         """Re-estimate the render-domain bias at the pose p: what a render at this level's
         resolution shows beyond what the image would show of the object (the sub-pixel
         low-pass dilation, soft alpha against a binary mask) is its render there minus the
-        mask and image that a supersampled render at the image's resolution
-        (`render_coverage`) gives after the observation's own resampling. It is subtracted
+        mask and image that a supersampled render (`render_coverage`, at the image's
+        resolution, or at the level's where that is coarser) gives after the observation's
+        own resampling. It is subtracted
         from every render until the pose has moved `rebias_px` from p: the bias is a rim along
         the silhouette, so a stale one drags the pose back to where it was estimated."""
         fr, s, cfg = self.fr, self.s, self.cfg
-        side = int(np.clip(round(fr.scale), fr.size, max(fr.size, REFERENCE_MAX_SIDE)))
+        if fr.ratio < 1.0:
+            # coarser than the image: coverage on the level's own grid, `supersample` render
+            # px per ROI px (area-averaged exactly, where a bilinear resize of an image-grid
+            # reference aliased), low-passed as `crops` low-passes the observation (its sigma
+            # in ROI px); on LM-O from 10 deg / 30 mm 0.53 > 0.77 recovered at 0.6x the time
+            side, sigma = fr.size, FILTER_SIZE * np.sqrt(max(0.0, 1.0 - fr.ratio ** 2))
+        else:
+            side = int(np.clip(round(fr.scale), fr.size, max(fr.size, REFERENCE_MAX_SIDE)))
+            sigma = FILTER_SIZE * np.sqrt(max(0.0, side ** 2 / fr.size ** 2 - 1.0))
         K_hi = groi.roi_K(self.obs.K, fr.center, fr.scale, side)
         f = coverage_factor(side, cfg.supersample, cfg.reference_side)
         hi = render_coverage(s, *self.pose(p), K_hi, side, f, s.threshold)
         lo = self._render(p)
         self.renders += 1
-        sigma = FILTER_SIZE * np.sqrt(max(0.0, side ** 2 / fr.size ** 2 - 1.0))
         down = lambda a: cv2.resize(_blur(a.astype(np.float32), sigma), (fr.size, fr.size),  # noqa
                                     interpolation=cv2.INTER_LINEAR).astype(np.float64)
         self.start = {"alpha": down(hi["alpha"]), "rgb": down(hi["rgb"])}
