@@ -5,7 +5,9 @@ a rotation of D degrees about a random axis and a translation of T mm in a rando
 (depth and lateral alike), each instance is refined against its real image with the object
 Gaussian of an LM-O workspace (e.g. bench_pose.py's: `select-views` + `reconstruct --preset
 cpu`), with GT masks (the oracle row) and without masks; the first failures with GT masks
-are drawn to WS/refine_failures.png. The baseline in the same run is the
+are drawn to WS/refine_failures.png. `--masks network --model WS/pose/NAME`: the
+network's visible and full masks on the perturbed pose's projected box (as `refine --model`,
+the network's depth kept unless `net_mask_depth`). The baseline in the same run is the
 perturbed pose itself (no refinement); the CAD upper bound refines with surfels sampled on the
 GT meshes (`metrics/cad_surfels.py`, threshold calibrated on the same views) from the same
 starts. Success: ADD(S) < 0.1 d against the
@@ -41,10 +43,10 @@ from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
 from sgpose_cli.metrics.pose_error import add, adi
-from sgpose_cli.pipeline.refine import object_surfels
+from sgpose_cli.pipeline.refine import MaskSource, object_surfels
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
-from sgpose_cli.refine.rgb import Observation
+from sgpose_cli.refine.rgb import Observation, projected_box
 from sgpose_cli.steps.config import with_values
 from sgpose_cli.views.views_file import load_views, views_path
 
@@ -53,9 +55,9 @@ SYMMETRIC = {10}
 
 
 def instances(ws: Path, ds: io.BopDataset, obj: int, n: int, min_visib: float = 0.3,
-              split: str = "test") -> list:
+              split: str = "test", exclude: frozenset = frozenset()) -> list:
     """Up to n instances of obj (visib_fract >= min_visib) in the split: for the real test
-    split none of its views."""
+    split none of its views, and none of the images in exclude ((scene, im) pairs)."""
     used = {r["im_id"] for r in load_views(views_path(ws, obj))["selected"]} \
         if split == "test" else set()
     out = []
@@ -63,7 +65,7 @@ def instances(ws: Path, ds: io.BopDataset, obj: int, n: int, min_visib: float = 
         scene = load_scene(ds, split, sc, need_info=True)
         for im in sorted(scene.gt):
             for k, g in enumerate(scene.gt[im]):
-                if g["obj_id"] == obj and im not in used and \
+                if g["obj_id"] == obj and im not in used and (sc, im) not in exclude and \
                         scene.gt_info[im][k]["visib_fract"] >= min_visib:
                     out.append((scene, im, k))
     step = max(1, len(out) // n)
@@ -91,9 +93,12 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
     starts = [tuple(float(x) for x in s.split("/")) for s in a.starts.split(",")]
     rows, failures = [], []
     sp = a.split
+    net = MaskSource(ds, sp, None, a.model) if "network" in a.masks.split(",") else None
     for o in objs:
         pts = models[o].pts[::max(1, len(models[o].pts) // 1000)]
-        items = instances(ws, ds, o, a.per_object, split=sp)
+        # with the network's masks, none of the images it trained on (for every row)
+        items = instances(ws, ds, o, a.per_object, split=sp,
+                          exclude=net.model.real_images if net is not None else frozenset())
         for scene, im, k in items:
             g = scene.gt[im][k]
             R_g, t_g = g["cam_R_m2c"], g["cam_t_m2c"].ravel() / 1000.0
@@ -112,9 +117,13 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                                                           a.depth.split(",")):
                     if dm == "on" and depth is None:
                         raise SystemExit(f"--depth on: {dpath} is missing")
-                    obs = Observation(img, K, *((vis.astype(np.float32),
-                                                 full.astype(np.float32))
-                                                if mk == "oracle" else (None, None)), depth)
+                    if mk == "network":      # on the perturbed pose's box, as refine --model
+                        m = net.get(scene, im, o, img, K, projected_box(s[o], K, R0, t0), t0)
+                    else:
+                        m = (vis.astype(np.float32), full.astype(np.float32)) \
+                            if mk == "oracle" else (None, None)
+                    obs = Observation(img, K, *m, depth,
+                                      hold_depth=mk == "network" and not cfg.net_mask_depth)
                     r = refine_pose(s[o], obs, [(R0, t0)], cfg, use_depth=dm == "on")
                     ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
                                  o in SYMMETRIC)
@@ -235,7 +244,10 @@ def main() -> None:
     ap.add_argument("--objects", default="ape,cat,driller")
     ap.add_argument("--per-object", type=int, default=20)
     ap.add_argument("--starts", default="0/0,10/30,20/60", help="deg/mm,...")
-    ap.add_argument("--masks", default="oracle,none")
+    ap.add_argument("--masks", default="oracle,none",
+                    help="oracle, none and network (needs --model), comma-separated")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="WS/pose/NAME: the network's masks on each perturbed pose's box")
     ap.add_argument("--depth", default="off", help="off, on or off,on (RGB-D needs depth/)")
     ap.add_argument("--split", default="test", help="test (real) or an export's train_pbr")
     ap.add_argument("--threshold", type=float, default=None,
@@ -247,6 +259,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a RefineConfig value, e.g. depth_weight=0 (repeatable)")
     a = ap.parse_args()
+    if "network" in a.masks.split(",") and a.model is None:
+        ap.error("--masks network needs --model WS/pose/NAME")
     if not LMO.is_dir():
         print("skipped: ../shared/data/lmo is absent")
         return
