@@ -87,8 +87,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
     """Every (source, masks, start) cell over every instance."""
     models = {o: io.load_ply(ds.model_path(o, eval_models=True)) for o in objs}
     info = io.load_models_info(ds.models_dir(True) / "models_info.json")
-    cfg = with_values(RefineConfig(), {k: ast.literal_eval(v) for k, v in
-                                       (kv.split("=", 1) for kv in a.set)})
+    cfg = a.cfg
     torch.set_num_threads(cfg.threads)
     starts = [tuple(float(x) for x in s.split("/")) for s in a.starts.split(",")]
     rows, failures = [], []
@@ -261,6 +260,14 @@ def main() -> None:
     a = ap.parse_args()
     if "network" in a.masks.split(",") and a.model is None:
         ap.error("--masks network needs --model WS/pose/NAME")
+    try:
+        a.cfg = with_values(RefineConfig(), {k: ast.literal_eval(v) for k, v in
+                                             (kv.split("=", 1) for kv in a.set)})
+    except (KeyError, ValueError, SyntaxError) as e:
+        ap.error(f"--set {' '.join(a.set)}: {e}")
+    if a.cfg.problems():
+        key, msg = a.cfg.problems()[0]
+        ap.error(f"--set {key}: {msg}")
     if not LMO.is_dir():
         print("skipped: ../shared/data/lmo is absent")
         return

@@ -40,7 +40,7 @@ t = time.perf_counter()
 tr.train()
 import sgpose_cli
 k = n // 4                  # steady state: after the loader's start and its first reads
-steady = (tr.log[-1]["time_s"] - tr.log[k - 1]["time_s"]) / (n - k) if k else None
+steady = (tr.log[-1]["time_s"] - (tr.log[k - 1]["time_s"] if k else 0.0)) / (n - k)
 print(json.dumps({"s_per_it": (time.perf_counter() - t) / n, "steady_s_per_it": steady,
                   "file": sgpose_cli.__file__, "loss": [r["loss"] for r in tr.log]}))
 """

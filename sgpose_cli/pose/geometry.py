@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from sgpose_cli.geometry.camera import project_centre
+from sgpose_cli.geometry.roi import roi_window
 
 EPS = 1e-8
 
@@ -82,9 +83,17 @@ def site_decode(site: torch.Tensor, K: torch.Tensor, center: torch.Tensor,
     return torch.stack([tx, ty, tz], 1)
 
 
+ZOOM_SCALE = 0.25
+"""Dynamic zoom-in: the ROI scale is drawn in (1 +- ZOOM_SCALE) x the box's (GDRNPP DZI)."""
+ZOOM_SHIFT = 0.25
+"""Dynamic zoom-in: the ROI centre is shifted by up to ZOOM_SHIFT of the box's size."""
+ROI_PAD = 1.5
+"""ROI side over the box's larger side."""
+
+
 def roi_box(bbox_xywh: np.ndarray, im_wh: tuple[int, int], rng: np.random.Generator | None,
-            scale_ratio: float = 0.25, shift_ratio: float = 0.25, pad: float = 1.5
-            ) -> tuple[np.ndarray, float]:
+            scale_ratio: float = ZOOM_SCALE, shift_ratio: float = ZOOM_SHIFT,
+            pad: float = ROI_PAD) -> tuple[np.ndarray, float]:
     """(centre (2,), scale) of the square ROI of a box: dynamic zoom-in when rng is given
     (scale x (1 + 0.25 U(-1, 1)), centre shifted by 0.25 U(-1, 1) of the box), the plain box at
     test; scale = max side x 1.5, at most the image's larger side."""
@@ -97,18 +106,17 @@ def roi_box(bbox_xywh: np.ndarray, im_wh: tuple[int, int], rng: np.random.Genera
     return c, float(min(s * pad, max(im_wh)))
 
 
-def roi_bound(bbox_xywh: np.ndarray, im_wh: tuple[int, int], scale_ratio: float = 0.25,
-              shift_ratio: float = 0.25, pad: float = 1.5) -> tuple[int, int, int, int]:
+def roi_bound(bbox_xywh: np.ndarray, im_wh: tuple[int, int]) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1), end exclusive: an image window holding `geometry.roi.roi_window` of
-    every ROI that `roi_box` can draw for the box (the largest scale at the extreme shifts),
-    so that a loader can keep that part of an image for all of an instance's samples."""
+    every ROI that `roi_box` can draw for the box, the union of the windows of its largest
+    scale at the two extreme shifts (a window only grows with the scale and moves with the
+    centre), so that a loader can keep that part of an image for all of an instance's
+    samples."""
     x, y, w, h = (float(v) for v in bbox_xywh)
-    half = 0.5 * min(max(w, h) * (1 + scale_ratio) * pad, max(im_wh))
-    reach = np.abs([w, h]) * shift_ratio + half
-    lo, hi = np.array([x + w / 2, y + h / 2]) - reach, np.array([x + w / 2, y + h / 2]) + reach
-    x0, y0 = (int(np.clip(np.floor(v) - 2, 0, n - 1)) for v, n in zip(lo, im_wh))
-    x1, y1 = (int(np.clip(np.ceil(v) + 3, a + 1, n)) for v, a, n in zip(hi, (x0, y0), im_wh))
-    return x0, y0, x1, y1
+    s = min(max(w, h) * (1 + ZOOM_SCALE) * ROI_PAD, max(im_wh))
+    c, reach = np.array([x + w / 2, y + h / 2]), np.abs([w, h]) * ZOOM_SHIFT
+    a, b = roi_window(c - reach, s, *im_wh), roi_window(c + reach, s, *im_wh)
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
 
 
 def pnp_ransac(xyz: np.ndarray, uv: np.ndarray, K: np.ndarray, reproj_px: float = 3.0,
