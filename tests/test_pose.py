@@ -242,3 +242,79 @@ def test_channels_last_and_the_stem_order_keep_the_networks_numbers():
     ga, = torch.autograd.grad(ya.sum(), xs)
     gb, = torch.autograd.grad(yb.sum(), xs)
     assert torch.equal(ga, gb)
+
+
+def test_the_heads_one_class_output_is_the_every_class_conv_gathered():
+    """GeometryHead computes only the ROI's class of its 1x1 output: the values and gradients
+    of the every-class conv followed by the gather, to float rounding; and with classes that
+    repeat in the batch the gradients are the same bit for bit from run to run (the backward
+    of an indexed gather adds repeated rows in a racing order on 2 threads)."""
+    from sgpose_cli.pose.net import GeometryHead
+    torch.manual_seed(0)
+    head = GeometryHead(32, 64, regions=32, n_classes=3)
+    cls = torch.tensor([2, 0, 2, 2, 1, 2, 2, 0] * 2)
+    x = torch.randn(len(cls), 32, 2, 2)
+    g = torch.randn(len(cls), head.per_class, 16, 16)
+
+    def grads(fn):
+        head.zero_grad(set_to_none=True)
+        y = fn()
+        (y * g).sum().backward()
+        return y.detach(), [p.grad.clone() for p in head.parameters()]
+
+    def every_class():
+        y = head.out(head.up(x))
+        return y.view(len(cls), -1, head.per_class, 16, 16)[torch.arange(len(cls)), cls]
+
+    def one_class():
+        o = head(x, cls)
+        return torch.cat([o["out_vis"][:, None], o["out_full"][:, None], o["out_xyz"],
+                          o["out_region"]], 1)
+    ya, ga = grads(every_class)
+    yb, gb = grads(one_class)
+    assert torch.allclose(ya, yb, rtol=1e-5, atol=1e-6)
+    for a, b in zip(ga, gb):                  # float rounding of sums of up to 1024 terms
+        assert (a - b).abs().max() <= 1e-5 * a.abs().max()
+    n = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        for _ in range(20):
+            assert all(torch.equal(a, b) for a, b in zip(gb, grads(one_class)[1]))
+    finally:
+        torch.set_num_threads(n)
+
+
+def _colour_augment_reference(img, rng, noise_levels=None, jpeg_prob=0.0):
+    """colour_augment as written plainly (per-pixel broadcasting over the 3 channels)."""
+    import cv2
+
+    from sgpose_cli.pose.data import jpeg_roundtrip
+    f32 = np.float32
+    x = img.astype(f32) * f32(rng.uniform(0.6, 1.4)) * rng.uniform(0.8, 1.2, 3).astype(f32)
+    m = x.mean(dtype=f32)
+    x = (x - m) * f32(rng.uniform(0.6, 1.4)) + m
+    g = x.mean(-1, keepdims=True, dtype=f32)
+    x = (x - g) * f32(rng.uniform(0.5, 1.5)) + g
+    if rng.random() < 0.3:
+        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.2))
+    sd = rng.uniform(0, 0.04) if noise_levels is None else \
+        noise_levels[rng.integers(len(noise_levels))]
+    x += rng.normal(0, sd, x.shape).astype(f32)
+    x = np.clip(x, 0, 1, out=x)
+    if jpeg_prob > 0 and rng.random() < jpeg_prob:
+        x = jpeg_roundtrip(x, int(rng.integers(60, 96)))
+    return x
+
+
+def test_colour_augment_is_its_plain_reference_bit_for_bit():
+    """The row-wise colour augmentation gives the plain one's values exactly (the same draws,
+    the same float32 operations), for odd sizes, noise levels and JPEG alike."""
+    from sgpose_cli.pose.data import colour_augment
+    for s in range(60):
+        img = np.random.default_rng(100 + s).random((30 + s % 7, 41 - s % 5, 3)).astype(
+            np.float32)
+        levels = None if s % 2 else np.array([0.01, 0.02, 0.005])
+        a = _colour_augment_reference(img, np.random.default_rng(s), levels, 0.3)
+        b = colour_augment(img, np.random.default_rng(s), levels, 0.3)
+        assert a.dtype == b.dtype == np.float32 and a.shape == b.shape == img.shape
+        assert np.array_equal(a, b), s

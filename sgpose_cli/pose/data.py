@@ -147,22 +147,33 @@ def coord2d(w: int, h: int) -> np.ndarray:
 
 def colour_augment(img: np.ndarray, rng: np.random.Generator,
                    noise_levels: np.ndarray | None = None, jpeg_prob: float = 0.0) -> np.ndarray:
-    """Brightness, contrast, saturation, channel gains, blur, noise and JPEG (float [0,1] RGB),
-    in float32 throughout (the draws are float64: each is cast once). The noise sigma is
-    uniform in [0, 0.04], or one of noise_levels (`photometric.PhotometricStats.noise_levels`);
+    """Brightness, contrast, saturation, channel gains, blur, noise and JPEG (float [0,1] RGB
+    (H,W,3)), in float32 throughout (the draws are float64: each is cast once). The noise sigma
+    is uniform in [0, 0.04], or one of noise_levels (`photometric.PhotometricStats.noise_levels`);
     a jpeg_prob share is JPEG-coded at a quality in [60, 95]."""
     import cv2
     f32 = np.float32
-    x = img.astype(f32) * f32(rng.uniform(0.6, 1.4)) * rng.uniform(0.8, 1.2, 3).astype(f32)
+    h, w, ch = img.shape
+    # on rows of w * 3 values, the per-channel terms repeated along them: numpy's broadcasting
+    # over a last axis of 3 runs an inner loop of 3 values, 5-10x slower than a row; the values
+    # are the same, operation for operation
+    x = img.astype(f32).reshape(h, w * ch) * f32(rng.uniform(0.6, 1.4))
+    x *= np.tile(rng.uniform(0.8, 1.2, ch).astype(f32), w)
     m = x.mean(dtype=f32)
     x = (x - m) * f32(rng.uniform(0.6, 1.4)) + m
-    g = x.mean(-1, keepdims=True, dtype=f32)
+    g = x[:, 0::ch].copy()
+    for c in range(1, ch):                  # the channel mean, summed in numpy's order
+        g += x[:, c::ch]
+    g = np.repeat(g / f32(ch), ch, axis=1)
     x = (x - g) * f32(rng.uniform(0.5, 1.5)) + g
+    x = x.reshape(h, w, ch)
     if rng.random() < 0.3:
         x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.2))
     sd = rng.uniform(0, 0.04) if noise_levels is None else \
         noise_levels[rng.integers(len(noise_levels))]
-    x += rng.normal(0, sd, x.shape).astype(f32)
+    noise = rng.standard_normal(x.shape)    # the draws of rng.normal(0, sd), a tighter loop
+    noise *= sd
+    x += noise.astype(f32)
     x = np.clip(x, 0, 1, out=x)
     if jpeg_prob > 0 and rng.random() < jpeg_prob:
         x = jpeg_roundtrip(x, int(rng.integers(60, 96)))

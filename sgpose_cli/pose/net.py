@@ -94,9 +94,20 @@ class GeometryHead(nn.Module):
         nn.init.zeros_(self.out.bias)
 
     def forward(self, x: torch.Tensor, cls: torch.Tensor) -> dict[str, torch.Tensor]:
-        y = self.out(self.up(x))
-        b, _, h, w = y.shape
-        y = y.view(b, -1, self.per_class, h, w)[torch.arange(b), cls]
+        f = self.up(x)
+        b, c, h, w = f.shape
+        # the 1x1 output of the ROI's class alone, as a batched matrix product: the conv of
+        # every class and the gather of one cost a fifth of a lite step's backward on the CPU
+        # (the scatter of the gradient into the other classes' zeros, a layout copy); the
+        # values are the same sums. f's permute is a view for channels-last features.
+        # index_select, not [cls]: the backward of the latter adds repeated classes in a
+        # racing order on the CPU (not deterministic); index_add's order is fixed
+        wt = self.out.weight.view(-1, self.per_class * c).index_select(0, cls).view(
+            b, self.per_class, c)                                      # (B,P,C)
+        bias = self.out.bias.view(-1, self.per_class).index_select(0, cls)   # (B,P)
+        y = torch.baddbmm(bias[:, None], f.permute(0, 2, 3, 1).reshape(b, h * w, c),
+                          wt.transpose(1, 2))                          # (B,HW,P)
+        y = y.view(b, h, w, self.per_class).permute(0, 3, 1, 2)
         return {"out_vis": y[:, 0], "out_full": y[:, 1], "out_xyz": y[:, 2:5],
                 "out_region": y[:, 5:]}
 
