@@ -157,7 +157,7 @@ def colour_augment(img: np.ndarray, rng: np.random.Generator,
     # on rows of w * 3 values, the per-channel terms repeated along them: numpy's broadcasting
     # over a last axis of 3 runs an inner loop of 3 values, 5-10x slower than a row; the values
     # are the same, operation for operation
-    x = img.astype(f32).reshape(h, w * ch) * f32(rng.uniform(0.6, 1.4))
+    x = np.asarray(img, f32).reshape(h, w * ch) * f32(rng.uniform(0.6, 1.4))
     x *= np.tile(rng.uniform(0.8, 1.2, ch).astype(f32), w)
     m = x.mean(dtype=f32)
     x = (x - m) * f32(rng.uniform(0.6, 1.4)) + m
@@ -341,7 +341,8 @@ class RoiDataset:
         cw = c - np.array([x0, y0], float)                   # the ROI centre in the window
         win = (slice(y0 - wi.y0, y1 - wi.y0), slice(x0 - wi.x0, x1 - wi.x0))
         img = wi.rgb[win].astype(np.float32) / 255.0
-        vis, full = wi.vis[win], wi.full[win]
+        # the bool masks as the 0 / 1 bytes they are (a view) for cv2's nearest crops
+        vis, full = wi.vis[win].view(np.uint8), wi.full[win].view(np.uint8)
         xyz = xyz_crop.full_map(wi.xyz, y1 - y0, x1 - x0, origin=(x0, y0))
         m = self.models[it.obj_id]
         out_r = self.out_res
@@ -353,7 +354,7 @@ class RoiDataset:
         ratio = out_r / s
         roi = groi.crop(img, cw, s, self.in_res)
         if rng is not None and self.aug and rng.random() < self.bg_prob:   # at ROI size: cheap
-            fg = groi.crop(full.astype(np.uint8), cw, s, self.in_res, nearest=True) > 0
+            fg = groi.crop(full, cw, s, self.in_res, nearest=True) > 0
             roi = np.where(fg[..., None], roi, self.background(rng))
         if rng is not None and self.aug and rng.random() < self.colour_prob:
             roi = colour_augment(roi, rng, self.noise_levels, self.jpeg_prob)
@@ -362,10 +363,10 @@ class RoiDataset:
             coord2d=groi.crop(coord2d(w, h)[y0:y1, x0:x1], cw, s, out_r,
                               nearest=True).transpose(2, 0, 1),
             cls=np.int64(self.classes.index(it.obj_id)),
-            gt_vis=(groi.crop(vis.astype(np.uint8), cw, s, out_r, nearest=True) > 0) & obj,
-            gt_full=groi.crop(full.astype(np.uint8), cw, s, out_r, nearest=True) > 0,
+            gt_vis=(groi.crop(vis, cw, s, out_r, nearest=True) > 0) & obj,
+            gt_full=groi.crop(full, cw, s, out_r, nearest=True) > 0,
             gt_xyz=np.where(obj[..., None], (xyz_roi - m.lo) / m.size, 0).transpose(2, 0, 1),
-            gt_region=region.astype(np.int64), gt_R=it.R, gt_t=it.t,
+            gt_region=region, gt_R=it.R, gt_t=it.t,
             gt_site=pg.site_encode(it.t, it.K, c, np.maximum(box[2:], 1.0), ratio),
             K=it.K, center=c, box_wh=box[2:].copy(), ratio=np.float64(ratio),
             scale=np.float64(s))
