@@ -296,4 +296,10 @@ def test_train_threads_are_sized_to_the_free_cores(monkeypatch):
     assert train_pose._size_threads(ctx, 2, busy=1.2) == 1 and "1.2 of 2 cores" in logs[0]
     assert train_pose._size_threads(ctx, 2, busy=0.1) == 2 and len(logs) == 1
     assert 0.0 <= train_pose.busy_cores(0.05) <= 2.5
+    # a run that started on fewer threads takes the cores back once they are free, never fewer
+    logs.clear()
+    assert train_pose._regrow_threads(ctx, 2, 1, busy=1.3) == 1 and not logs
+    assert train_pose._regrow_threads(ctx, 2, 1, busy=0.2) == 2 and "(was 1)" in logs[0]
+    assert torch.get_num_threads() == 2
+    assert train_pose._regrow_threads(ctx, 4, 2, busy=1.9) == 2 and len(logs) == 1
     torch.set_num_threads(2)

@@ -186,3 +186,25 @@ def test_fused_adamw_follows_the_per_tensor_loop(example_export, tmp_path):
     b.train()
     for x, y in zip(a.log, b.log):
         assert y["loss"] == pytest.approx(x["loss"], rel=1e-4), (x["it"], x["loss"], y["loss"])
+
+
+def test_a_run_started_beside_other_work_takes_its_threads_back(run_cli, example_export,
+                                                                 tmp_path, monkeypatch):
+    """train-pose sizes its threads to the free cores at the start, and a run that got fewer
+    than it wants re-checks every RESIZE_EVERY iterations and grows back when they are free."""
+    from sgpose_cli.pipeline import train_pose
+    ws = tmp_path / "ws"
+    shutil.copytree(example_export, ws)
+    readings = iter([1.4] + [0.1] * 100)        # busy at the start, free from the first re-check
+    monkeypatch.setattr(train_pose, "busy_cores", lambda *a: next(readings))
+    monkeypatch.setattr(train_pose, "RESIZE_EVERY", 3)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    try:
+        res = run_cli("-w", ws, "train-pose", "--dataset", ws / "bop/example", "--preset",
+                      "tiny", "--iterations", "7")         # tiny: 2 threads
+        assert res.code == 0, res.err
+        assert "running on 1 thread(s) instead of 2" in res.err, res.err
+        assert "running on 2 threads (was 1)" in res.err, res.err
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(2)

@@ -99,6 +99,26 @@ def _size_threads(ctx: StepContext, want: int, busy: float | None = None) -> int
     return use
 
 
+RESIZE_EVERY = 250
+"""Iterations between the re-checks of a run that started on fewer threads than it wants."""
+
+
+def _regrow_threads(ctx: StepContext, want: int, use: int, busy: float | None = None) -> int:
+    """The thread count of a run on use < want threads, raised to what the cores other
+    processes leave free now (never lowered: a busy reading while this process's own loader
+    processes fill their queue must not slow it further). Logs the change."""
+    import os
+
+    import torch
+    busy = busy_cores() if busy is None else busy
+    new = min(want, max(use, int((os.cpu_count() or 1) - round(busy))))
+    if new > use:
+        ctx.log(f"train-pose: {busy:.1f} cores busy with other work now: running on {new} "
+                f"threads (was {use})")
+        torch.set_num_threads(new)
+    return new
+
+
 def pose_config(ctx: StepContext, cli_values: dict, preset: str | None
                 ) -> tuple[PoseConfig, torch.device]:
     """The config (CLI > env > toml > preset) and its device; without a preset, full on CUDA
@@ -150,7 +170,8 @@ def train(ctx: StepContext, root: Path, out: Path, cfg: PoseConfig, classes: lis
     tr = PoseTraining(root, out, cfg, classes, dev, resume=not ctx.force)
     if ctx.force and main:
         ckpt_file(out).unlink(missing_ok=True)
-    _size_threads(ctx, max(1, cfg.threads // distributed.local_size()))
+    want = max(1, cfg.threads // distributed.local_size())
+    use = _size_threads(ctx, want)
     if not main:
         tr.train()
         distributed.finish()
@@ -161,8 +182,12 @@ def train(ctx: StepContext, root: Path, out: Path, cfg: PoseConfig, classes: lis
     if tr.resumed_at:
         ctx.log(f"train-pose {root.name}: resuming at iteration {tr.resumed_at}/"
                 f"{cfg.iterations} from {tr.ckpt}")
-    tr.train(lambda r: ctx.progress(f"train-pose {root.name}", r["it"], cfg.iterations,
-                                    f"loss {r['loss']:.3f}"))
+    def progress(r: dict) -> None:
+        nonlocal use
+        if use < want and r["it"] % RESIZE_EVERY == 0:    # started beside other work
+            use = _regrow_threads(ctx, want, use)
+        ctx.progress(f"train-pose {root.name}", r["it"], cfg.iterations, f"loss {r['loss']:.3f}")
+    tr.train(progress)
     distributed.finish()
     return write_outputs(out, tr, cfg, classes, bg_sources)
 
