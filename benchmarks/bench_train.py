@@ -4,7 +4,8 @@ same run, alternating old / new (the whole run, and its steady state: the iterat
 first quarter, when the loader processes run and the decoded windows are cached); and how
 far their loss curves are apart (the same seed, so
 equal code gives equal curves). Also the split of one step (loading, forward, loss, backward,
-optimiser) for the new code.
+optimiser) for the new code, and the share of CPU time the hypervisor took (steal) while the
+runs went: where it is high, compare rounds, not single runs.
 
 Data: an export of the example dataset's two objects (made first), or `--dataset DIR`.
 Run: .venv/bin/python benchmarks/bench_train.py [--baseline REV] [--iterations 120]
@@ -21,7 +22,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _common import REPO
+from _common import REPO, cpu_ticks, steal_share
 
 BASELINE = "978a3c2"   # before the loader windows, fused AdamW and float32 colour augmentation
 
@@ -62,11 +63,13 @@ def export(ws: Path) -> Path:
 
 def run(tree: Path, dataset: Path, preset: str, n: int) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
+    ticks = cpu_ticks()
     p = subprocess.run([sys.executable, "-c", CHILD, str(dataset), preset, str(n)],
                        capture_output=True, text=True, env=env, cwd=tree)
     assert p.returncode == 0, p.stderr[-2000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
     assert Path(out["file"]).resolve().is_relative_to(tree.resolve()), out["file"]
+    out["steal"] = steal_share(ticks, cpu_ticks())
     return out
 
 
@@ -128,6 +131,9 @@ def main() -> None:
         st = min(r["steady_s_per_it"] for r in rs)
         print(f"| {k} | {1000 * s:.0f} | {1 / s:.2f} | {base / s:.2f}x | {1000 * st:.0f} | "
               f"{steady0 / st:.2f}x |")
+    steal = [100 * r["steal"] for rs in res.values() for r in rs]
+    print(f"host steal (CPU time the hypervisor took) during the runs: {min(steal):.0f}-"
+          f"{max(steal):.0f} %: at more than a few %, runs of the same code differ by 10-20 %")
     la, lb = res["baseline"][0]["loss"], res["this tree"][0]["loss"]
     diff = max(abs(x - y) / abs(x) for x, y in zip(la, lb))
     print(f"loss curves: max relative difference {diff:.1e} over {len(la)} iterations "
