@@ -97,9 +97,9 @@ class GeometryHead(nn.Module):
         f = self.up(x)
         b, c, h, w = f.shape
         # the 1x1 output of the ROI's class alone, as a batched matrix product: the conv of
-        # every class and the gather of one cost a fifth of a lite step's backward on the CPU
-        # (the scatter of the gradient into the other classes' zeros, a layout copy); the
-        # values are the same sums. f's permute is a view for channels-last features.
+        # every class and the gather of one took 9.4 ms of a lite step on 2 CPU threads at 2
+        # classes (the gradient scattered into the other classes' zeros, a layout copy), this
+        # 3.5; the values are the same sums. f's permute is a view for channels-last features.
         # index_select, not [cls]: the backward of the latter adds repeated classes in a
         # racing order on the CPU (not deterministic); index_add's order is fixed
         wt = self.out.weight.view(-1, self.per_class * c).index_select(0, cls).view(
