@@ -98,8 +98,8 @@ def test_a_known_perturbation_is_recovered(recon_ws, example_root, im):
     Rp, tp = _perturb(R, t, 10.0, 20.0, im)
     out = refine_pose(s, obs, [(Rp, tp)], RefineConfig())
     deg, mm = _err(out.R, out.t, R, t)
-    # issue #28 asks < 1 deg / 2 mm; the short test reconstruction differs with the host's
-    # SIMD width, and on an AVX2 host image 3 ends at 1.03 deg / 1.41 mm (AVX-512: within)
+    # issue #28 asks < 1 deg / 2 mm: met on AVX-512 hosts; on an AVX2 one (other float
+    # rounding in the short reconstruction and the renders) image 3 ends at 1.03 deg / 1.41 mm
     assert deg < 1.25 and mm < 2.0, (deg, mm)
 
 
@@ -134,7 +134,7 @@ def test_an_exact_pose_stays_with_and_without_masks(recon_ws, example_root):
     out = refine_pose(s, obs, [(R, t)], RefineConfig())
     deg, mm = _err(out.R, out.t, R, t)
     # issue #28 asks 0.5 deg / 1 mm: met on AVX-512 hosts, 0.11 deg / 1.14 mm on an AVX2 one
-    # (the short test reconstruction differs with the SIMD width); the 1 mm goal stays open
+    # (other float rounding in the short reconstruction and the renders); 1 mm stays open
     assert deg < 0.5 and mm < 1.5, (deg, mm)
     out = refine_pose(s, Observation(obs.image, obs.K), [(R, t)], RefineConfig())
     deg, mm = _err(out.R, out.t, R, t)
