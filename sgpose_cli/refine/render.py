@@ -1,6 +1,7 @@
 """The object Gaussian rendered into a refinement ROI: surfels as tensors once per object, then
-`rasterize_surfels` forward only at a pose and ROI camera (the numba path for CPU tensors, the
-PyTorch one on CUDA)."""
+a forward-only render at a pose and ROI camera: `splat.forward.render_forward` (compiled,
+its pose-independent arrays made once per object) for CPU tensors, `rasterize_surfels` (the
+PyTorch back end) on CUDA."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from sgpose_cli.geometry.roi import block_mean, upsample_K
+from sgpose_cli.splat.forward import SurfelArrays, render_forward
 from sgpose_cli.splat.object_gaussian import ObjectGaussian
 from sgpose_cli.splat.ply import quat_normals
 from sgpose_cli.splat.rasterize import rasterize_surfels
@@ -45,6 +47,12 @@ class SurfelTensors:
         """Nearest-neighbour tree of the opaque centres (model frame, m)."""
         return cKDTree(self.opaque)
 
+    @functools.cached_property
+    def arrays(self) -> SurfelArrays:
+        """The pose-independent float64 arrays of the compiled forward render (CPU)."""
+        return SurfelArrays.of(self.means, self.quats, self.scales, self.opacities, self.sh,
+                               self.degree)
+
     def to(self, device: torch.device | str) -> SurfelTensors:
         """The same object with its surfel tensors on device (renders follow them)."""
         mv = {k: getattr(self, k).to(device) for k in ("means", "quats", "scales", "opacities",
@@ -67,6 +75,9 @@ def render_roi(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarray, si
                ) -> dict[str, np.ndarray]:
     """rgb (S,S,3) premultiplied over black, alpha (S,S) and depth (S,S, the median depth in
     m, 0 where none) of the object at pose (R, t m) seen by the size x size camera K."""
+    if s.means.device.type == "cpu":
+        out = render_forward(s.arrays, K, R, t, size, size)
+        return {"rgb": out["rgb"], "alpha": out["alpha"], "depth": out["depth_median"]}
     out = rasterize_surfels(s.means, s.quats, s.scales, s.opacities, s.sh, _f32(K), _f32(R),
                             _f32(t), size, size, sh_degree=s.degree)
     return {"rgb": out["rgb"].cpu().numpy().astype(np.float64),

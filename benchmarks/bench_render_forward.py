@@ -1,0 +1,80 @@
+"""Forward-only renders of one object at the refiner's ROI sizes: `splat.forward.render_forward`
+(compiled projection, lean composite) against the baseline `rasterize_surfels` (numba back end,
+no grad, float32 tensors: what `refine` rendered with before), same run, 2 threads.
+
+Object: an LM-O workspace's reconstruction (`--workspace WS --obj 1`, e.g. bench_pose.py's),
+else bench_rasterizer.py's "surface" scene (a bumpy sphere of `--surfels` tangent surfels).
+The camera sees the object from 0.9 m (LM-O's K) and each ROI spans 1.5x its projection, as
+`refine/rgb.roi_frame` cuts it; 384 px is the size of a supersampled reference render. Prints
+the median ms of each size and the ratio, and the largest alpha and colour differences between
+the two (the baseline computes in float32, the forward path in float64).
+Run: .venv/bin/python benchmarks/bench_render_forward.py [--workspace WS --obj 1] [--repeat 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+from _common import timeit
+from bench_rasterizer import scene
+
+from sgpose_cli.geometry import roi as groi
+from sgpose_cli.splat.forward import SurfelArrays, render_forward
+from sgpose_cli.splat.rasterize import rasterize_surfels
+
+SIZES = (32, 48, 64, 96, 128, 192, 384)
+K_LMO = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+
+
+def surfels(a) -> tuple:
+    """(means, quats, scales, opacities, colours, sh_degree) float32 tensors, metres."""
+    if a.workspace:
+        from sgpose_cli.splat.object_gaussian import load_object
+        o = load_object(Path(a.workspace), a.obj)
+        f = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32)  # noqa: E731
+        deg = int(round(np.sqrt(o.sh.shape[1]))) - 1
+        return f(o.means), f(o.quats), f(o.scales), f(o.opacities), f(o.sh), deg
+    means, quats, scales, opac, rgb, *_ = scene(256, a.surfels, "surface")
+    return means * 0.05, quats, scales * 0.05, opac, rgb, None      # a 10 cm object
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workspace", default="")
+    ap.add_argument("--obj", type=int, default=1)
+    ap.add_argument("--surfels", type=int, default=7000)
+    ap.add_argument("--repeat", type=int, default=20)
+    a = ap.parse_args()
+    torch.set_num_threads(2)
+    means, quats, scales, opac, cols, deg = surfels(a)
+    arrays = SurfelArrays.of(means, quats, scales, opac, cols, deg)
+    R, t = np.eye(3), np.array([0.0, 0.0, 0.9])
+    uv = K_LMO @ (means.double().numpy().T + t[:, None])
+    uv = uv[:2] / uv[2]
+    scale = 1.5 * float((uv.max(1) - uv.min(1)).max())
+    centre = (K_LMO @ t / t[2])[:2]
+    print(f"{len(means)} surfels, ROI {scale:.0f} image px, 2 threads")
+    print(f"{'px':>5} {'baseline ms':>12} {'forward ms':>11} {'ratio':>6} {'d alpha':>9} "
+          f"{'d rgb':>9}")
+    for size in SIZES:
+        K = groi.roi_K(K_LMO, centre, scale, size)
+
+        def base():
+            with torch.no_grad():
+                return rasterize_surfels(means, quats, scales, opac, cols,
+                                         torch.as_tensor(K, dtype=torch.float32),
+                                         torch.eye(3), torch.tensor(t, dtype=torch.float32),
+                                         size, size, sh_degree=deg)
+        new = lambda: render_forward(arrays, K, R, t, size, size)  # noqa: E731
+        tb, tn = timeit(base, a.repeat), timeit(new, a.repeat)
+        rb, rn = base(), new()
+        da, dc = (float(np.abs(rn[k] - rb[k].double().numpy()).max()) for k in ("alpha", "rgb"))
+        print(f"{size:5d} {tb * 1000:12.2f} {tn * 1000:11.2f} {tb / tn:5.2f}x {da:9.1e} "
+              f"{dc:9.1e}")
+
+
+if __name__ == "__main__":
+    main()
