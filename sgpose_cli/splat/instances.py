@@ -2,8 +2,11 @@
 generation: no autograd tape, no backward buffers; every map of every instance at once.
 
 Surfels come already in the camera frame (each instance moved by its pose) with per-surfel
-colours and an instance index. Along each pixel's depth-ordered pairs (the same pre-pass and
-binning as `fast.py`) the kernel composites
+colours and an instance index. The kernel visits the surfels in centre-depth order and blends
+each straight into the pixels of its rect (threads own alternate rows), so every pixel meets
+its pairs in the order of `fast.py`'s depth-ordered pair lists, with the same pair test, and
+without building them (1280 x 960, three LM-O objects: 2.1M pairs, the maps bit for bit those of
+the pair-list kernel it replaced; docs/generate.md). Per pixel it composites
 - the scene (every surfel): colour, alpha and median depth (the last pair with T > 0.5), with
   the rasterizer's stop before T < 1e-4;
 - each instance's share of the scene's blend weight, sum of w_i over its surfels: the visible
@@ -16,56 +19,88 @@ one render per instance alone, and the scene rendered with one-hot instance colo
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
 from numba import njit, prange
 
-from sgpose_cli.splat.constants import MEDIAN_T, NEAR_N, T_THRESHOLD
-from sgpose_cli.splat.fast import _np, _pair, build_pairs_fast
+from sgpose_cli.splat.constants import ALPHA_THRESHOLD, MEDIAN_T, NEAR_N, T_THRESHOLD
+from sgpose_cli.splat.fast import _np, _pair
 from sgpose_cli.splat.project import project
 
 
 @njit(cache=True, parallel=True)
-def _forward_instances(start, gids, M, c2d, opac, rgb, inst, W, rgb_out, alpha_out, med_out,
-                       share, own_T, own_med, own_on):
-    HW = start.shape[0] - 1
-    for pix in prange(HW):
-        x = float(pix % W)
-        y = float(pix // W)
-        T = 1.0
-        c0 = c1 = c2 = med = 0.0
-        joint = True
-        for j in range(start[pix], start[pix + 1]):
-            k = gids[j]
+def _splat_instances(order, M, c2d, opac, rgb, inst, rect, W, near, nb, T, joint, rgb_out,
+                     med_out, share, own_T, own_med, own_on, kept):
+    """Blend the surfels in centre-depth `order` pixel by pixel, thread b owning the rows
+    y = b mod nb, so that each pixel meets its pairs in the order of `fast._bin`'s lists: the
+    pre-pass's pair test (every candidate, so that kept (nb) counts the pairs), then the
+    scene's blend until its stop (joint), and each instance's own until its stop (own_on)."""
+    for b in prange(nb):
+        n_kept = 0
+        for r in range(order.shape[0]):
+            k = order[r]
+            y_first = rect[k, 1] + (b - rect[k, 1]) % nb
+            if y_first > rect[k, 3]:
+                continue
             i = inst[k]
-            if not joint and not own_on[pix, i]:
-                continue            # this pair changes no map: skip its geometry
-            ok, alpha, z, _, _, _, _, _, _, _, _, _, _ = _pair(M, c2d, opac, k, x, y)
-            if joint:
-                if T * (1.0 - alpha) < T_THRESHOLD:
-                    joint = False
-                else:
-                    w = alpha * T
-                    if T > MEDIAN_T:
-                        med = z
-                    c0 += w * rgb[k, 0]
-                    c1 += w * rgb[k, 1]
-                    c2 += w * rgb[k, 2]
-                    share[pix, i] += w
-                    T *= 1.0 - alpha
-            if own_on[pix, i]:
-                Ti = own_T[pix, i]
-                if Ti * (1.0 - alpha) < T_THRESHOLD:
-                    own_on[pix, i] = False
-                else:
-                    if Ti > MEDIAN_T:
-                        own_med[pix, i] = z
-                    own_T[pix, i] = Ti * (1.0 - alpha)
-        rgb_out[pix, 0] = c0
-        rgb_out[pix, 1] = c1
-        rgb_out[pix, 2] = c2
-        alpha_out[pix] = 1.0 - T
-        med_out[pix] = med
+            lim = 2.0 * np.log(opac[k] / ALPHA_THRESHOLD)
+            mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
+            my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
+            mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
+            cx, cy = c2d[k, 0], c2d[k, 1]
+            for yi in range(y_first, rect[k, 3] + 1, nb):
+                y = float(yi)
+                hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
+                for xi in range(rect[k, 0], rect[k, 2] + 1):
+                    x = float(xi)
+                    hu0, hu1, hu2 = x * mw0 - mx0, x * mw1 - mx1, x * mw2 - mx2
+                    pz = hu0 * hv1 - hu1 * hv0
+                    if pz == 0.0:
+                        continue
+                    u = (hu1 * hv2 - hu2 * hv1) / pz
+                    v = (hu2 * hv0 - hu0 * hv2) / pz
+                    rho3d = u * u + v * v
+                    rho2d = 2.0 * ((cx - x) * (cx - x) + (cy - y) * (cy - y))
+                    if rho3d <= rho2d:
+                        rho = rho3d
+                        z = u * mw0 + v * mw1 + mw2
+                    else:
+                        rho = rho2d
+                        z = mw2
+                    if z < near or rho > lim:
+                        continue
+                    # the pre-pass's exact test at the boundary (the log form's last ulp)
+                    a = opac[k] * np.exp(-0.5 * rho) if rho > lim - 1e-6 else 1.0
+                    if a < ALPHA_THRESHOLD:
+                        continue
+                    n_kept += 1
+                    pix = yi * W + xi
+                    if not joint[pix] and not own_on[pix, i]:
+                        continue            # this pair changes no map: skip its geometry
+                    ok, alpha, z, _, _, _, _, _, _, _, _, _, _ = _pair(M, c2d, opac, k, x, y)
+                    if joint[pix]:
+                        Tp = T[pix]
+                        if Tp * (1.0 - alpha) < T_THRESHOLD:
+                            joint[pix] = False
+                        else:
+                            w = alpha * Tp
+                            if Tp > MEDIAN_T:
+                                med_out[pix] = z
+                            rgb_out[pix, 0] += w * rgb[k, 0]
+                            rgb_out[pix, 1] += w * rgb[k, 1]
+                            rgb_out[pix, 2] += w * rgb[k, 2]
+                            share[pix, i] += w
+                            T[pix] = Tp * (1.0 - alpha)
+                    if own_on[pix, i]:
+                        Ti = own_T[pix, i]
+                        if Ti * (1.0 - alpha) < T_THRESHOLD:
+                            own_on[pix, i] = False
+                        else:
+                            if Ti > MEDIAN_T:
+                                own_med[pix, i] = z
+                            own_T[pix, i] = Ti * (1.0 - alpha)
+        kept[b] = n_kept
 
 
 @torch.no_grad()
@@ -86,22 +121,26 @@ def render_instances(means: torch.Tensor, quats: torch.Tensor, scales: torch.Ten
     dt = means.dtype
     P = project(means, quats, scales, opacities, colors, K.to(dt), torch.eye(3, dtype=dt),
                 torch.zeros(3, dtype=dt), width, height, near=near)
-    start, gids, _ = build_pairs_fast(P, width, height, near)
+    order = np.argsort(_np(P.depth), kind="stable")
+    order = order[_np(P.valid)[order]].astype(np.int64)
     HW = width * height
-    rgb = np.zeros((HW, 3), np.float32)
-    alpha = np.zeros(HW, np.float32)
-    med = np.zeros(HW, np.float32)
+    # the scene's running sums in float64, as the per-pixel locals of a pair-list forward
+    rgb, T, med = np.zeros((HW, 3)), np.ones(HW), np.zeros(HW)
+    joint = np.ones(HW, np.bool_)
     share = np.zeros((HW, n_inst), np.float32)
     own_T = np.ones((HW, n_inst), np.float32)
     own_med = np.zeros((HW, n_inst), np.float32)
     own_on = np.ones((HW, n_inst), np.bool_)
-    _forward_instances(start, gids, _np(P.M).reshape(-1, 9), _np(P.c2d), _np(P.opacity),
-                       _np(P.rgb), np.ascontiguousarray(inst, dtype=np.int32), width, rgb,
-                       alpha, med, share, own_T, own_med, own_on)
+    nb = max(1, min(numba.get_num_threads(), height))
+    kept = np.zeros(nb, np.int64)
+    _splat_instances(order, _np(P.M).reshape(-1, 9), _np(P.c2d), _np(P.opacity), _np(P.rgb),
+                     np.ascontiguousarray(inst, dtype=np.int32), _np(P.rect), width,
+                     float(near), nb, T, joint, rgb, med, share, own_T, own_med, own_on, kept)
+    rgb, alpha, med = rgb.astype(np.float32), (1.0 - T).astype(np.float32), med.astype(np.float32)
     return {"rgb": rgb.reshape(height, width, 3), "alpha": alpha.reshape(height, width),
             "depth": med.reshape(height, width), "share": share.reshape(height, width, n_inst),
             "inst_alpha": (1.0 - own_T).reshape(height, width, n_inst),
-            "inst_depth": own_med.reshape(height, width, n_inst), "n_pairs": int(start[-1])}
+            "inst_depth": own_med.reshape(height, width, n_inst), "n_pairs": int(kept.sum())}
 
 
 @torch.no_grad()
