@@ -78,12 +78,45 @@ def _geom(M, c2d, k, x, y):
     return u, v, use3d, pz, hu0, hu1, hu2, hv0, hv1, hv2
 
 
+@njit(cache=True, inline="always")
+def _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, x, y, lim, near, o):
+    """The pre-pass's pair test at pixel (x, y) of a surfel with rows m_x, m_w of M, its row
+    terms hv = y m_w - m_y, low-pass centre (cx, cy) and opacity o: depth >= near and alpha =
+    min(0.99, o exp(-rho/2)) >= 1/255, tested as rho <= lim = 2 ln(255 o) (no exp per pair)
+    and exactly at the boundary, where the log form can differ in the last ulp."""
+    hu0, hu1, hu2 = x * mw0 - mx0, x * mw1 - mx1, x * mw2 - mx2
+    pz = hu0 * hv1 - hu1 * hv0
+    if pz == 0.0:
+        return False
+    u = (hu1 * hv2 - hu2 * hv1) / pz
+    v = (hu2 * hv0 - hu0 * hv2) / pz
+    rho3d = u * u + v * v
+    rho2d = 2.0 * ((cx - x) * (cx - x) + (cy - y) * (cy - y))
+    if rho3d <= rho2d:
+        rho = rho3d
+        z = u * mw0 + v * mw1 + mw2
+    else:
+        rho = rho2d
+        z = mw2
+    if not (z >= near and rho <= lim):
+        return False
+    a = o * np.exp(-0.5 * rho) if rho > lim - 1e-6 else 1.0
+    return a >= ALPHA_THRESHOLD
+
+
+@njit(cache=True, inline="always")
+def _kept(M, c2d, opac, k, x, y, lim, near):
+    """`_kept_at` of surfel k at pixel (x, y), its terms read from M (N,9) and c2d."""
+    mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
+    return _kept_at(M[k, 0], M[k, 1], M[k, 2], mw0, mw1, mw2, y * mw0 - M[k, 3],
+                    y * mw1 - M[k, 4], y * mw2 - M[k, 5], c2d[k, 0], c2d[k, 1], x, y, lim,
+                    near, opac[k])
+
+
 @njit(cache=True, parallel=True)
 def _prepass(M, c2d, opac, rect, order, cand_off, W, near, out_pix, kept):
-    """Kept pairs of each surfel (in depth order r) into its candidate slot range.
-
-    alpha = min(0.99, o exp(-rho/2)) >= 1/255 is tested as rho <= 2 ln(255 o): no exp per pair.
-    """
+    """Kept pairs (`_kept_at`) of each surfel (in depth order r) into its candidate slot range
+    (the surfel's terms hoisted out of its rect's loops)."""
     for r in prange(order.shape[0]):
         k = order[r]
         base = cand_off[r]
@@ -92,32 +125,15 @@ def _prepass(M, c2d, opac, rect, order, cand_off, W, near, out_pix, kept):
         mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
         my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
         mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
-        cx, cy = c2d[k, 0], c2d[k, 1]
+        cx, cy, o = c2d[k, 0], c2d[k, 1], opac[k]
         for yi in range(rect[k, 1], rect[k, 3] + 1):
             y = float(yi)
             hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
             for xi in range(rect[k, 0], rect[k, 2] + 1):
-                x = float(xi)
-                hu0, hu1, hu2 = x * mw0 - mx0, x * mw1 - mx1, x * mw2 - mx2
-                pz = hu0 * hv1 - hu1 * hv0
-                if pz == 0.0:
-                    continue
-                u = (hu1 * hv2 - hu2 * hv1) / pz
-                v = (hu2 * hv0 - hu0 * hv2) / pz
-                rho3d = u * u + v * v
-                rho2d = 2.0 * ((cx - x) * (cx - x) + (cy - y) * (cy - y))
-                if rho3d <= rho2d:
-                    rho = rho3d
-                    z = u * mw0 + v * mw1 + mw2
-                else:
-                    rho = rho2d
-                    z = mw2
-                if z >= near and rho <= lim:
-                    # exact test at the boundary (the log form can differ in the last ulp)
-                    a = opac[k] * np.exp(-0.5 * rho) if rho > lim - 1e-6 else 1.0
-                    if a >= ALPHA_THRESHOLD:
-                        out_pix[base + cnt] = yi * W + xi
-                        cnt += 1
+                if _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, float(xi), y,
+                            lim, near, o):
+                    out_pix[base + cnt] = yi * W + xi
+                    cnt += 1
         kept[r] = cnt
 
 

@@ -25,7 +25,7 @@ import torch
 from numba import njit, prange
 
 from sgpose_cli.splat.constants import ALPHA_THRESHOLD, MEDIAN_T, NEAR_N, T_THRESHOLD
-from sgpose_cli.splat.fast import _np, _pair
+from sgpose_cli.splat.fast import _kept, _np, _pair
 from sgpose_cli.splat.project import project
 
 
@@ -45,34 +45,10 @@ def _splat_instances(order, M, c2d, opac, rgb, inst, rect, W, near, nb, T, joint
                 continue
             i = inst[k]
             lim = 2.0 * np.log(opac[k] / ALPHA_THRESHOLD)
-            mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
-            my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
-            mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
-            cx, cy = c2d[k, 0], c2d[k, 1]
             for yi in range(y_first, rect[k, 3] + 1, nb):
-                y = float(yi)
-                hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
                 for xi in range(rect[k, 0], rect[k, 2] + 1):
-                    x = float(xi)
-                    hu0, hu1, hu2 = x * mw0 - mx0, x * mw1 - mx1, x * mw2 - mx2
-                    pz = hu0 * hv1 - hu1 * hv0
-                    if pz == 0.0:
-                        continue
-                    u = (hu1 * hv2 - hu2 * hv1) / pz
-                    v = (hu2 * hv0 - hu0 * hv2) / pz
-                    rho3d = u * u + v * v
-                    rho2d = 2.0 * ((cx - x) * (cx - x) + (cy - y) * (cy - y))
-                    if rho3d <= rho2d:
-                        rho = rho3d
-                        z = u * mw0 + v * mw1 + mw2
-                    else:
-                        rho = rho2d
-                        z = mw2
-                    if z < near or rho > lim:
-                        continue
-                    # the pre-pass's exact test at the boundary (the log form's last ulp)
-                    a = opac[k] * np.exp(-0.5 * rho) if rho > lim - 1e-6 else 1.0
-                    if a < ALPHA_THRESHOLD:
+                    x, y = float(xi), float(yi)
+                    if not _kept(M, c2d, opac, k, x, y, lim, near):
                         continue
                     n_kept += 1
                     pix = yi * W + xi
