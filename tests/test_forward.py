@@ -91,3 +91,11 @@ def test_float32_surfels_and_an_edge_on_one():
     K = np.array([[100.0, 0, 8], [0, 100.0, 8], [0, 0, 1]])
     out = render_forward(edge, K, np.eye(3), np.array([0, 0, 2.0]), 17, 17)
     assert all(np.isfinite(out[k]).all() for k in MAPS) and out["alpha"].max() > 0
+
+
+def test_sh_degree_must_match_the_coefficients():
+    """A degree whose basis count the colours lack is refused (the compiled loop would read
+    past the array)."""
+    means, quats, scales, opac, sh, *_ = rotated(0)
+    with pytest.raises(ValueError, match="needs 16 coefficients"):
+        SurfelArrays.of(means, quats, scales, opac, sh[:, :4], sh_degree=3)

@@ -32,6 +32,13 @@ N_GRAD = 18  # m_x(3), m_y(3), m_w(3), c2d(2), opacity, rgb(3), normal(3)
 
 
 @njit(cache=True, inline="always")
+def _alpha(o, rho):
+    """alpha = min(0.99, o exp(-rho/2)) of a pair with opacity o."""
+    alpha = o * np.exp(-0.5 * rho)
+    return MAX_ALPHA if alpha > MAX_ALPHA else alpha
+
+
+@njit(cache=True, inline="always")
 def _pair(M, c2d, opac, k, x, y):
     """(ok, alpha, z, u, v, use3d, pz, hu(3), hv(3)) of surfel k at pixel (x, y)."""
     mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
@@ -57,10 +64,7 @@ def _pair(M, c2d, opac, k, x, y):
     else:
         rho = rho2d
         z = mw2
-    alpha = opac[k] * np.exp(-0.5 * rho)
-    if alpha > MAX_ALPHA:
-        alpha = MAX_ALPHA
-    return True, alpha, z, u, v, use3d, pz, hu0, hu1, hu2, hv0, hv1, hv2
+    return True, _alpha(opac[k], rho), z, u, v, use3d, pz, hu0, hu1, hu2, hv0, hv1, hv2
 
 
 @njit(cache=True, inline="always")
@@ -80,14 +84,15 @@ def _geom(M, c2d, k, x, y):
 
 @njit(cache=True, inline="always")
 def _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, x, y, lim, near, o):
-    """The pre-pass's pair test at pixel (x, y) of a surfel with rows m_x, m_w of M, its row
-    terms hv = y m_w - m_y, low-pass centre (cx, cy) and opacity o: depth >= near and alpha =
-    min(0.99, o exp(-rho/2)) >= 1/255, tested as rho <= lim = 2 ln(255 o) (no exp per pair)
-    and exactly at the boundary, where the log form can differ in the last ulp."""
+    """(kept, rho, z): the pre-pass's pair test at pixel (x, y) of a surfel with rows m_x, m_w
+    of M, its row terms hv = y m_w - m_y, low-pass centre (cx, cy) and opacity o: depth >= near
+    and alpha = min(0.99, o exp(-rho/2)) >= 1/255, tested as rho <= lim = 2 ln(255 o) (no exp
+    per pair) and exactly at the boundary, where the log form can differ in the last ulp; rho
+    and z as `_pair` computes them, so a caller that blends needs no second evaluation."""
     hu0, hu1, hu2 = x * mw0 - mx0, x * mw1 - mx1, x * mw2 - mx2
     pz = hu0 * hv1 - hu1 * hv0
     if pz == 0.0:
-        return False
+        return False, 0.0, 0.0
     u = (hu1 * hv2 - hu2 * hv1) / pz
     v = (hu2 * hv0 - hu0 * hv2) / pz
     rho3d = u * u + v * v
@@ -99,9 +104,9 @@ def _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, x, y, lim, nea
         rho = rho2d
         z = mw2
     if not (z >= near and rho <= lim):
-        return False
+        return False, rho, z
     a = o * np.exp(-0.5 * rho) if rho > lim - 1e-6 else 1.0
-    return a >= ALPHA_THRESHOLD
+    return a >= ALPHA_THRESHOLD, rho, z
 
 
 @njit(cache=True, inline="always")
@@ -131,7 +136,7 @@ def _prepass(M, c2d, opac, rect, order, cand_off, W, near, out_pix, kept):
             hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
             for xi in range(rect[k, 0], rect[k, 2] + 1):
                 if _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, float(xi), y,
-                            lim, near, o):
+                            lim, near, o)[0]:
                     out_pix[base + cnt] = yi * W + xi
                     cnt += 1
         kept[r] = cnt
@@ -345,13 +350,19 @@ def _buffer(key: str, n: int, dtype) -> np.ndarray:
     return buf[:n]
 
 
+def depth_order(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """int64 indices of the valid surfels by centre depth (N), ties in index order: the order
+    every pixel blends its pairs in."""
+    order = np.argsort(depth, kind="stable")
+    return order[valid[order]].astype(np.int64)
+
+
 def build_pairs_fast(P: Projected, width: int, height: int, near: float = NEAR_N
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(start (HW+1), surfel id per pair, visible (N) bool) with each pixel's pairs in
     centre-depth order; visible: the surfel has at least one pair."""
     M = _np(P.M).reshape(-1, 9)
-    order = np.argsort(_np(P.depth), kind="stable")
-    order = order[_np(P.valid)[order]].astype(np.int64)
+    order = depth_order(_np(P.depth), _np(P.valid))
     rect = _np(P.rect)
     area = ((rect[order, 2] - rect[order, 0] + 1).clip(0)
             * (rect[order, 3] - rect[order, 1] + 1).clip(0))

@@ -30,8 +30,8 @@ from numba import njit, prange
 
 from sgpose_cli.splat.constants import (ALPHA_THRESHOLD, FILTER_SIZE, MEDIAN_T, NEAR_N,
                                         SIGMA_CUTOFF, T_THRESHOLD)
-from sgpose_cli.splat.fast import _kept, _pair
-from sgpose_cli.splat.project import quat_to_rotmat
+from sgpose_cli.splat.fast import _alpha, _kept, depth_order
+from sgpose_cli.splat.project import cutoff_sigmas, quat_to_rotmat
 from sgpose_cli.splat.sh import C0, C1, C2, C3
 
 
@@ -58,9 +58,12 @@ class SurfelArrays:
         Rk = quat_to_rotmat(quats.detach().cpu().double())
         s = scales.detach().cpu().double()
         o = opacities.detach().cpu().double()
-        cut = torch.sqrt(torch.clamp(2 * torch.log(torch.clamp(o / ALPHA_THRESHOLD, min=1.0)),
-                                     min=0.0)).clamp(max=SIGMA_CUTOFF)
+        cut = cutoff_sigmas(o)
         cols = colors if sh_degree is not None else colors.reshape(-1, 1, 3)
+        if sh_degree is not None and cols.shape[1] != (sh_degree + 1) ** 2:
+            # the compiled SH loop does not check bounds: a short array would be read past
+            raise ValueError(f"SH degree {sh_degree} needs {(sh_degree + 1) ** 2} coefficients "
+                             f"per channel, colors has {cols.shape[1]}")
         return SurfelArrays(f64(means), f64(Rk[:, :, 0] * s[:, 0:1]),
                             f64(Rk[:, :, 1] * s[:, 1:2]), f64(Rk[:, :, 2]), f64(o), f64(cut),
                             f64(cols), -1 if sh_degree is None else int(sh_degree))
@@ -197,9 +200,10 @@ def _splat(order, M, c2d, opac, rgb, rect, W, near, nb, T, out):
                     if Tp < 0.0:
                         continue                        # stopped
                     x, y = float(xi), float(yi)
-                    if not _kept(M, c2d, opac, k, x, y, lim, near):
+                    ok, rho, z = _kept(M, c2d, opac, k, x, y, lim, near)
+                    if not ok:
                         continue
-                    ok, alpha, z, _, _, _, _, _, _, _, _, _, _ = _pair(M, c2d, opac, k, x, y)
+                    alpha = _alpha(opac[k], rho)
                     if Tp * (1.0 - alpha) < T_THRESHOLD:
                         T[pix] = -Tp
                         continue
@@ -237,8 +241,7 @@ def render_forward(s: SurfelArrays, K: np.ndarray, R: np.ndarray, t: np.ndarray,
     (H,W,3) premultiplied over black, alpha (H,W), depth_expected (H,W; D/A, 0 where A = 0)
     and depth_median (H,W; 0 where none), as `rasterize_surfels` gives them."""
     P = project_arrays(s, K, R, t, width, height, near)
-    order = np.argsort(P["depth"], kind="stable")
-    order = order[P["valid"][order]].astype(np.int64)
+    order = depth_order(P["depth"], P["valid"])
     HW = width * height
     T, out = np.ones(HW), np.zeros((HW, 5))
     nb = max(1, min(numba.get_num_threads(), height))

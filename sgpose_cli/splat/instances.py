@@ -25,7 +25,7 @@ import torch
 from numba import njit, prange
 
 from sgpose_cli.splat.constants import ALPHA_THRESHOLD, MEDIAN_T, NEAR_N, T_THRESHOLD
-from sgpose_cli.splat.fast import _kept, _np, _pair
+from sgpose_cli.splat.fast import _alpha, _kept, _np, depth_order
 from sgpose_cli.splat.project import project
 
 
@@ -48,13 +48,14 @@ def _splat_instances(order, M, c2d, opac, rgb, inst, rect, W, near, nb, T, joint
             for yi in range(y_first, rect[k, 3] + 1, nb):
                 for xi in range(rect[k, 0], rect[k, 2] + 1):
                     x, y = float(xi), float(yi)
-                    if not _kept(M, c2d, opac, k, x, y, lim, near):
+                    ok, rho, z = _kept(M, c2d, opac, k, x, y, lim, near)
+                    if not ok:
                         continue
                     n_kept += 1
                     pix = yi * W + xi
                     if not joint[pix] and not own_on[pix, i]:
-                        continue            # this pair changes no map: skip its geometry
-                    ok, alpha, z, _, _, _, _, _, _, _, _, _, _ = _pair(M, c2d, opac, k, x, y)
+                        continue            # this pair changes no map: skip its blending
+                    alpha = _alpha(opac[k], rho)
                     if joint[pix]:
                         Tp = T[pix]
                         if Tp * (1.0 - alpha) < T_THRESHOLD:
@@ -97,8 +98,7 @@ def render_instances(means: torch.Tensor, quats: torch.Tensor, scales: torch.Ten
     dt = means.dtype
     P = project(means, quats, scales, opacities, colors, K.to(dt), torch.eye(3, dtype=dt),
                 torch.zeros(3, dtype=dt), width, height, near=near)
-    order = np.argsort(_np(P.depth), kind="stable")
-    order = order[_np(P.valid)[order]].astype(np.int64)
+    order = depth_order(_np(P.depth), _np(P.valid))
     HW = width * height
     # the scene's running sums in float64, as the per-pixel locals of a pair-list forward
     rgb, T, med = np.zeros((HW, 3)), np.ones(HW), np.zeros(HW)

@@ -27,6 +27,13 @@ def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(-1, 3, 3)
 
 
+def cutoff_sigmas(opacities: torch.Tensor) -> torch.Tensor:
+    """Opacity-aware cutoff min(3, sqrt(2 ln(255 o))) (N) in sigmas: beyond it alpha < 1/255."""
+    return torch.sqrt(torch.clamp(2 * torch.log(torch.clamp(opacities / ALPHA_THRESHOLD,
+                                                            min=1.0)), min=0.0)
+                      ).clamp(max=SIGMA_CUTOFF)
+
+
 @dataclass
 class Projected:
     """Per-surfel quantities of one view. Rows of M are m_x, m_y, m_w (m_w . (u,v,1) = depth)."""
@@ -68,8 +75,7 @@ def _pixel_rects(M: torch.Tensor, opacities: torch.Tensor, c2d: torch.Tensor,
     # Opacity-aware cutoff (9.1): beyond it alpha < 1/255 in both branches, so the tight
     # rect holds exactly the pixels the 3-sigma box would keep after the alpha test.
     o = opacities.detach()
-    cut = torch.sqrt(torch.clamp(2 * torch.log(torch.clamp(o / ALPHA_THRESHOLD, min=1.0)),
-                                 min=0.0)).clamp(max=SIGMA_CUTOFF)
+    cut = cutoff_sigmas(o)
     tx, ty, hx, hy, _ = _conic_box(M[:, 0], M[:, 1], M[:, 2], cut)
     reach = cut * FILTER_SIZE                        # the low-pass branch's reach
     x0 = torch.minimum(tx - hx, cx - reach).detach()
