@@ -1,6 +1,7 @@
 """Forward-only renders of one object at the refiner's ROI sizes: `splat.forward.render_forward`
-(compiled projection, lean composite) against the baseline `rasterize_surfels` (numba back end,
-no grad, float32 tensors: what `refine` rendered with before), same run, 2 threads.
+(compiled projection, depth-ordered blending without pair lists) against the baseline
+`rasterize_surfels` (numba back end, no grad, float32 tensors: what `refine` rendered with
+before), same run, 2 threads.
 
 Object: an LM-O workspace's reconstruction (`--workspace WS --obj 1`, e.g. bench_pose.py's),
 else bench_rasterizer.py's "surface" scene (a bumpy sphere of `--surfels` tangent surfels).
