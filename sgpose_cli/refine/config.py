@@ -28,7 +28,13 @@ class RefineConfig:
     would otherwise widen the silhouette by about a pixel on each side (`render_coverage`)."""
     rebias_px: float = 0.5
     """The render-domain bias is re-estimated (one supersampled render) when the accepted
-    pose has moved this far (ROI px, any parameter) from where it was estimated."""
+    pose has turned out of the image plane this far (ROI px of rim motion) from where it was
+    estimated."""
+    rewarp_px: float = 2.0
+    """The same for the in-plane parameters (turn about the optical axis, shift, depth),
+    whose motion the bias follows by a similarity warp (`_Level.bias_at`) in between: on LM-O
+    with GT masks 0.90 stay from exact poses and 0.87 come back from 10 deg / 30 mm, where
+    a bias held still until any parameter moved 0.5 px gave 0.77 and 0.83."""
     reference_side: int = 384
     """Largest side (px) of a supersampled reference render; the factor drops to fit."""
     min_side: int = 32
@@ -89,6 +95,7 @@ class RefineConfig:
                  ("min_side", self.min_side >= 8, "at least 8 px"),
                  ("supersample", self.supersample >= 1, "at least 1"),
                  ("rebias_px", self.rebias_px > 0, "> 0"),
+                 ("rewarp_px", self.rewarp_px > 0, "> 0"),
                  ("reference_side", self.reference_side >= 16, "at least 16 px"),
                  ("max_side", self.max_side >= self.min_side, ">= min_side"),
                  ("iterations", len(self.iterations) == len(self.levels)

@@ -26,8 +26,9 @@ conditioned as the in-plane terms):
 - Cauchy weights on the photometric and depth residuals (IRLS), and a prior toward the
   initial pose (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`,
   depth held, as with `Observation.hold_depth`, unless there is depth);
-- the render-domain bias (`_Level.rebias`) subtracted from every render, re-estimated
-  whenever the pose has moved `rebias_px`.
+- the render-domain bias (`_Level.rebias`) subtracted from every render, carried along by
+  the image motion of the in-plane parameters (`_Level.bias_at`), and re-estimated whenever
+  the out-of-plane turns have moved `rebias_px` (the others `rewarp_px`).
 
 The Jacobian is by forward differences (6 renders of `render.render_roi`, `step_px` apart),
 then kept up to date by Broyden's rank-one rule from each trial step (one render); a step is
@@ -228,9 +229,10 @@ class _Level:
         low-pass dilation, soft alpha against a binary mask) is its render there minus the
         mask and image that a supersampled render (`render_coverage`, at the image's
         resolution, or at the level's where that is coarser) gives after the observation's
-        own resampling. It is subtracted
-        from every render until the pose has moved `rebias_px` from p: the bias is a rim along
-        the silhouette, so a stale one drags the pose back to where it was estimated."""
+        own resampling. It is subtracted from every render, warped with the in-plane motion
+        (`bias_at`), until the pose has turned out of the image plane by `rebias_px` from p
+        (or moved `rewarp_px` in the plane): the bias is a rim along the silhouette, so a
+        stale one drags the pose back to where it was estimated."""
         fr, s, cfg = self.fr, self.s, self.cfg
         if fr.ratio < 1.0:
             # coarser than the image: coverage on the level's own grid, `supersample` render
@@ -253,6 +255,22 @@ class _Level:
         self.start_depth = {"alpha": lo["alpha"], "depth": lo["depth"]}
         self.p_ref = np.array(p, np.float64)
 
+    def bias_at(self, p: np.ndarray) -> dict[str, np.ndarray]:
+        """The bias maps carried from p_ref to the pose p by the image motion of its in-plane
+        parameters: the projected origin's shift, the turn about the optical axis and the
+        scale of the depth change, as one similarity warp about the projected origin. Turns
+        out of the image plane change the rim's shape; `rebias` follows those."""
+        K = self.fr.K
+        (R0, t0), (R1, t1) = self.pose(self.p_ref), self.pose(p)
+        w, _ = cv2.Rodrigues(R1 @ R0.T)
+        a = t0[2] / t1[2] * np.array([[np.cos(w[2, 0]), -np.sin(w[2, 0])],
+                                      [np.sin(w[2, 0]), np.cos(w[2, 0])]])
+        M = np.hstack([a, (project_centre(K, t1) - a @ project_centre(K, t0))[:, None]])
+        n = self.fr.size
+        return {k: cv2.warpAffine(b, M, (n, n), flags=cv2.INTER_LINEAR,
+                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                for k, b in self.bias.items()}
+
     def _render(self, p: np.ndarray) -> dict[str, np.ndarray]:
         """The level's render at p (the latest one reused)."""
         if self.last is not None and np.array_equal(self.last[0], p):
@@ -272,7 +290,7 @@ class _Level:
             ren, out = self.start, self.start_depth
         else:
             out = self._render(p)
-            ren = {k: out[k] - b for k, b in self.bias.items()}
+            ren = {k: out[k] - b for k, b in self.bias_at(p).items()}
         if self.blur > 0:
             ren = {k: _blur(v, self.blur) for k, v in ren.items()}
         dep = (np.zeros(0) if self.depth is None else
@@ -328,7 +346,8 @@ def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
         if c2 < cost:
             p, r, cost = p + step, r2, c2
             mu, fresh = mu / 3.0, False
-            if np.abs(p - lv.p_ref).max() > cfg.rebias_px:
+            moved = np.abs(p - lv.p_ref)
+            if moved[:2].max() > cfg.rebias_px or moved[2:].max() > cfg.rewarp_px:
                 lv.rebias(p)                       # the bias moved with the pose (J holds)
                 r = lv.vector(*lv.raw(p))
                 cost = lv.cost(r, p)
