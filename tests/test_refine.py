@@ -18,7 +18,8 @@ from sgpose_cli.refine.icp import refine_icp
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.geometry.roi import block_mean, window_K
 from sgpose_cli.refine.render import SurfelTensors, render_coverage, render_roi
-from sgpose_cli.refine.rgb import Observation, _Level, apply, params_of, roi_frame
+from sgpose_cli.refine.rgb import (Observation, _Level, apply, params_of, roi_frame,
+                                   start_cost)
 from sgpose_cli.splat.object_gaussian import load_object
 from sgpose_cli.splat.rasterize import render_full
 
@@ -109,6 +110,18 @@ def test_the_bias_follows_in_plane_motion_by_a_warp(recon_ws, example_root, p):
         e_warp = np.abs(warped[k] - lv.bias[k]).sum()
         e_stale = np.abs(stale[k] - lv.bias[k]).sum()
         assert e_warp < 0.5 * e_stale, (k, e_warp, e_stale)
+
+
+def test_the_last_level_guard_prefers_the_exact_pose_to_a_moved_one(recon_ws, example_root):
+    # the guard keeps the start when the last level's cost is lower there than at the coarse
+    # levels' pose: at the exact pose it is lower than 3 deg / 5 mm away, in either frame
+    s, obs, R, t = _scene(recon_ws, example_root, 1)
+    cfg = RefineConfig()
+    last = len(cfg.levels) - 1
+    Rp, tp = _perturb(R, t, 3.0, 5.0, 7)
+    exact = start_cost(_Level(s, obs, R, t, R, t, last, cfg))
+    moved = start_cost(_Level(s, obs, Rp, tp, R, t, last, cfg))
+    assert exact < 0.5 * moved, (exact, moved)
 
 
 @pytest.mark.parametrize("im", [0, 3])

@@ -37,6 +37,11 @@ class RefineConfig:
     a bias held still until any parameter moved 0.5 px gave 0.77 and 0.83."""
     reference_side: int = 384
     """Largest side (px) of a supersampled reference render; the factor drops to fit."""
+    last_level_guard: bool = True
+    """The last level starts from whichever of the coarse levels' pose and the initial pose
+    costs less at its own resolution (one more reference render): on LM-O with GT masks 0.90 >
+    0.97 of exact poses stay (the CAD surfels' 0.60 > 0.93), the recoveries from 10 deg / 30 mm
+    unchanged."""
     min_side: int = 32
     """Smallest ROI side (px)."""
     max_side: int = 192

@@ -33,7 +33,10 @@ conditioned as the in-plane terms):
 The Jacobian is by forward differences (6 renders of `render.render_roi`, `step_px` apart),
 then kept up to date by Broyden's rank-one rule from each trial step (one render); a step is
 accepted only when it lowers the cost, so the refinement never moves a pose that no step
-improves. Several hypotheses run the first level each; the lowest cost goes on.
+improves. Several hypotheses run the first level each; the lowest cost goes on. The last
+level starts from the coarse levels' pose only if its own cost there is lower than at the
+initial pose (`last_level_guard`): a coarse level can move an exact pose by more than the last
+level takes back.
 """
 
 from __future__ import annotations
@@ -360,6 +363,13 @@ def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
     return p, cost
 
 
+def start_cost(lv: _Level) -> float:
+    """The level's cost at its own start (p = 0), its robust weights set there."""
+    res = lv.raw(np.zeros(6))
+    lv.reweight(*res[1:])
+    return lv.cost(lv.vector(*res), np.zeros(6))
+
+
 def refine_rgb(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.ndarray,
                np.ndarray]], cfg: RefineConfig) -> Refined:
     """The refined pose of the best hypothesis (R, t in m): every hypothesis runs the first
@@ -376,6 +386,12 @@ def refine_rgb(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.nda
     history = [cost]
     for level in range(1, len(cfg.levels)):
         lv = _Level(s, obs, R, t, R0, tt0, level, cfg)
+        if cfg.last_level_guard and level == len(cfg.levels) - 1:
+            # the coarse levels' pose goes on only if the last level prefers it to the start
+            alt = _Level(s, obs, R0, tt0, R0, tt0, level, cfg)
+            if start_cost(alt) < start_cost(lv):
+                lv, alt = alt, lv
+            renders += alt.renders                 # the level not taken
         iters = cfg.iterations[level]
         p, cost = lm_level(lv, iters)
         renders += lv.renders
