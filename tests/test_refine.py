@@ -165,10 +165,9 @@ def test_an_exact_pose_stays_with_and_without_masks(recon_ws, example_root):
     s, obs, R, t = _scene(recon_ws, example_root, 2)
     out = refine_pose(s, obs, [(R, t)], RefineConfig())
     deg, mm = _err(out.R, out.t, R, t)
-    # issue #28 asks 0.5 deg / 1 mm: 0.12 deg / 1.65 mm here (1.6 mm of it depth), since the
-    # bias follows the pose (`_Level.bias_at`) instead of holding it where it was estimated,
-    # here at the exact pose (1.14 mm before); 1 mm stays open
-    assert deg < 0.5 and mm < 2.0, (deg, mm)
+    # issue #28's 0.5 deg / 1 mm: 0.04 deg / 0.78 mm on an AVX2 host, with the last level
+    # guarded against the coarse levels' drift (1.65 mm without the guard)
+    assert deg < 0.5 and mm < 1.0, (deg, mm)
     out = refine_pose(s, Observation(obs.image, obs.K), [(R, t)], RefineConfig())
     deg, mm = _err(out.R, out.t, R, t)
     assert deg < 1.0 and mm < 8.0, (deg, mm)
