@@ -18,8 +18,8 @@ from sgpose_cli.refine.icp import refine_icp
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.geometry.roi import block_mean, window_K
 from sgpose_cli.refine.render import SurfelTensors, render_coverage, render_roi
-from sgpose_cli.refine.rgb import (Observation, _Level, apply, params_of, roi_frame,
-                                   start_cost)
+from sgpose_cli.refine.rgb import (Observation, _Level, apply, level_start, params_of,
+                                   roi_frame)
 from sgpose_cli.splat.object_gaussian import load_object
 from sgpose_cli.splat.rasterize import render_full
 
@@ -119,8 +119,8 @@ def test_the_last_level_guard_prefers_the_exact_pose_to_a_moved_one(recon_ws, ex
     cfg = RefineConfig()
     last = len(cfg.levels) - 1
     Rp, tp = _perturb(R, t, 3.0, 5.0, 7)
-    exact = start_cost(_Level(s, obs, R, t, R, t, last, cfg))
-    moved = start_cost(_Level(s, obs, Rp, tp, R, t, last, cfg))
+    exact = level_start(_Level(s, obs, R, t, R, t, last, cfg))[1]
+    moved = level_start(_Level(s, obs, Rp, tp, R, t, last, cfg))[1]
     assert exact < 0.5 * moved, (exact, moved)
 
 

@@ -324,15 +324,22 @@ def _jacobian(lv: _Level, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.stack(cols, 1)
 
 
+def level_start(lv: _Level) -> tuple[np.ndarray, float]:
+    """(weighted residuals, cost) of a level at its own start (p = 0), its robust weights set
+    there."""
+    res = lv.raw(np.zeros(6))
+    lv.reweight(*res[1:])
+    r = lv.vector(*res)
+    return r, lv.cost(r, np.zeros(6))
+
+
 def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
     """Levenberg-Marquardt on one level from p = 0; returns the accepted p and its cost. The
     Jacobian is differenced once, then updated by Broyden's rank-one rule from each trial (one
     render a trial), and differenced again after a rejected trial."""
     cfg, p = lv.cfg, np.zeros(6)
-    res = lv.raw(p)
-    lv.reweight(*res[1:])
-    r = lv.vector(*res)
-    cost, mu = lv.cost(r, p), cfg.damping
+    r, cost = level_start(lv)
+    mu = cfg.damping
     J, fresh = _jacobian(lv, p, r), True
     for _ in range(iterations):
         A = J.T @ J + np.eye(6) / (lv.sigma ** 2 * lv.n)
@@ -363,13 +370,6 @@ def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
     return p, cost
 
 
-def start_cost(lv: _Level) -> float:
-    """The level's cost at its own start (p = 0), its robust weights set there."""
-    res = lv.raw(np.zeros(6))
-    lv.reweight(*res[1:])
-    return lv.cost(lv.vector(*res), np.zeros(6))
-
-
 def refine_rgb(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.ndarray,
                np.ndarray]], cfg: RefineConfig) -> Refined:
     """The refined pose of the best hypothesis (R, t in m): every hypothesis runs the first
@@ -389,7 +389,7 @@ def refine_rgb(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.nda
         if cfg.last_level_guard and level == len(cfg.levels) - 1:
             # the coarse levels' pose goes on only if the last level prefers it to the start
             alt = _Level(s, obs, R0, tt0, R0, tt0, level, cfg)
-            if start_cost(alt) < start_cost(lv):
+            if level_start(alt)[1] < level_start(lv)[1]:
                 lv, alt = alt, lv
             renders += alt.renders                 # the level not taken
         iters = cfg.iterations[level]
