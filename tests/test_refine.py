@@ -159,6 +159,21 @@ def test_held_depth_keeps_the_start_depth_and_recovers_the_rest(recon_ws, exampl
     assert out.t[2] == pytest.approx(far[2], abs=1e-12)
 
 
+def test_a_narrow_turn_prior_keeps_the_rotation_and_recovers_the_shift(recon_ws, example_root):
+    """turn_prior_px (our network's masks, `net_mask_turn_px`): the rotation stays near the
+    start's while the lateral shift is still recovered; with the usual prior the same start
+    turns back to the true rotation."""
+    s, obs, R, t = _scene(recon_ws, example_root, 0)
+    Rp = _perturb(R, t, 6.0, 0.0, 1)[0]
+    tp = t + np.array([0.008, -0.006, 0.0])
+    narrow = Observation(obs.image, obs.K, obs.visib, obs.full, turn_prior_px=0.05)
+    out = refine_pose(s, narrow, [(Rp, tp)], RefineConfig())
+    kept, mm = geodesic_deg(out.R, Rp), np.linalg.norm(out.t - t) * 1000
+    free = refine_pose(s, obs, [(Rp, tp)], RefineConfig())
+    assert kept < 0.5 and mm < 3.0, (kept, mm)
+    assert geodesic_deg(free.R, R) < 1.5 < geodesic_deg(free.R, Rp)
+
+
 def test_an_exact_pose_stays_with_and_without_masks(recon_ws, example_root):
     """With masks it stays to 0.5 deg / 1 mm; without any, the photometric term alone leaves
     the depth weakly held (docs/refine.md): it stays well inside ADD 0.1 d (12.6 mm here)."""

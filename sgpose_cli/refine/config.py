@@ -69,6 +69,13 @@ class RefineConfig:
     about sqrt(a) too near (`pose_diagnose.py`'s full_area: 0.77-1.08 on real LM-O), and on
     LM-O at 8,000 iterations fitting the depth took ADD(S)-0.1d from 0.073 to 0.042, keeping it
     to 0.075 (docs/refine.md)."""
+    net_mask_turn_px: float = 0.0
+    """With our network's masks, the prior's width (ROI px at resolution 1, as `prior_px`) on
+    the three rotation parameters; 0: `prior_px`. A trade: its masks turn an exact pose more
+    than they correct a wrong one, yet they turn the network's own poses for the better. On LM-O
+    with the 2,000-iteration network, 2 px kept 0.93 of exact poses (0.70 with 0) and brought
+    back 0.43 from 10 deg / 30 mm (0.27), but took `eval --model --refine` from ADD(S)-0.1d
+    0.087 to 0.054 (Proj@5px 0.197 to 0.107), hence the default."""
     depth_weight: float = 1.0
     """Weight of the rendered depth against the observed one (RGB-D, `--depth`), whose
     residuals are in ROI px of the silhouette motion that the same depth error gives; 0 leaves
@@ -112,6 +119,7 @@ class RefineConfig:
                  ("photometric_weight", self.photometric_weight >= 0, ">= 0"),
                  ("occluded_weight", self.occluded_weight >= 0, ">= 0"),
                  ("robust_px", self.robust_px > 0, "> 0"), ("prior_px", self.prior_px > 0, "> 0"),
+                 ("net_mask_turn_px", self.net_mask_turn_px >= 0, ">= 0"),
                  ("depth_weight", self.depth_weight >= 0, ">= 0"),
                  ("depth_robust_mm", self.depth_robust_mm > 0, "> 0"),
                  ("nomask_prior_px", self.nomask_prior_px > 0, "> 0"),

@@ -25,7 +25,8 @@ conditioned as the in-plane terms):
   (r / z per metre), so that a measured depth outweighs a silhouette biased by a pixel;
 - Cauchy weights on the photometric and depth residuals (IRLS), and a prior toward the
   initial pose (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`,
-  depth held, as with `Observation.hold_depth`, unless there is depth);
+  depth held, as with `Observation.hold_depth`, unless there is depth; with our network's
+  masks the rotation's `net_mask_turn_px`, `Observation.turn_prior_px`);
 - the render-domain bias (`_Level.rebias`) subtracted from every render, carried along by
   the image motion of the in-plane parameters (`_Level.bias_at`), and re-estimated whenever
   the out-of-plane turns have moved `rebias_px` (the others `rewarp_px`).
@@ -66,6 +67,13 @@ class Observation:
     full: np.ndarray | None = None    # (H,W) float32 full (amodal) mask probability
     depth: np.ndarray | None = None   # (H,W) float32 z-depth (m), 0 where none
     hold_depth: bool = False          # keep the start's depth even with masks
+    turn_prior_px: float = 0.0        # > 0: the rotation's prior width instead of prior_px
+
+
+def network_mask_trust(cfg: RefineConfig) -> dict:
+    """The Observation fields for masks predicted by our network: its depth held unless
+    `net_mask_depth`, its rotation kept within `net_mask_turn_px` (config docstrings)."""
+    return {"hold_depth": not cfg.net_mask_depth, "turn_prior_px": cfg.net_mask_turn_px}
 
 
 @dataclass
@@ -208,7 +216,11 @@ class _Level:
         # the observation measures it
         self.hold_depth = (obs.hold_depth or not self.masked) and self.depth is None
         self.px_per_m = self.fr.radius / self.t[2]          # silhouette px per metre of depth
-        self.sigma = (cfg.prior_px if self.masked else cfg.nomask_prior_px) * self.fr.ratio
+        # the prior's width per parameter (ROI px of this level)
+        self.sigma = np.full(6, (cfg.prior_px if self.masked else cfg.nomask_prior_px)
+                             * self.fr.ratio)
+        if self.masked and obs.turn_prior_px > 0:
+            self.sigma[:3] = obs.turn_prior_px * self.fr.ratio
         self.n = float(self.fr.size ** 2)
         self.renders = 0
         self.w_pho = self.w_dep = None
@@ -342,7 +354,7 @@ def lm_level(lv: _Level, iterations: int) -> tuple[np.ndarray, float]:
     mu = cfg.damping
     J, fresh = _jacobian(lv, p, r), True
     for _ in range(iterations):
-        A = J.T @ J + np.eye(6) / (lv.sigma ** 2 * lv.n)
+        A = J.T @ J + np.diag(1.0 / (lv.sigma ** 2 * lv.n))
         g = J.T @ r + lv.prior(p) / (lv.sigma * np.sqrt(lv.n))
         step = np.linalg.solve(A + mu * np.diag(np.diag(A)), -g)
         if np.abs(step).max() < cfg.min_step_px:
