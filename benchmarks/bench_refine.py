@@ -46,7 +46,7 @@ from sgpose_cli.metrics.pose_error import add, adi
 from sgpose_cli.pipeline.refine import MaskSource, object_surfels
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
-from sgpose_cli.refine.rgb import Observation, network_mask_trust, projected_box
+from sgpose_cli.refine.rgb import Observation, mask_trust, projected_box
 from sgpose_cli.steps.config import with_values
 from sgpose_cli.views.views_file import load_views, views_path
 
@@ -121,8 +121,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                     else:
                         m = (vis.astype(np.float32), full.astype(np.float32)) \
                             if mk == "oracle" else (None, None)
-                    obs = Observation(img, K, *m, depth, **(network_mask_trust(cfg)
-                                                            if mk == "network" else {}))
+                    obs = Observation(img, K, *m, depth, **mask_trust(cfg, mk))
                     r = refine_pose(s[o], obs, [(R0, t0)], cfg, use_depth=dm == "on")
                     ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
                                  o in SYMMETRIC)

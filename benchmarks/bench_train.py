@@ -5,7 +5,10 @@ first quarter, when the loader processes run and the decoded windows are cached)
 far their loss curves are apart (the same seed, so
 equal code gives equal curves). Also the split of one step (loading, forward, loss, backward,
 optimiser) for the new code, and the share of CPU time the hypervisor took (steal) while the
-runs went: where it is high, compare rounds, not single runs.
+runs went: where it is high, compare rounds, not single runs. Last, the step's ceiling: the
+floating-point work of one step (torch's FlopCounterMode over the network's forward and
+backward), the rate the step reaches, and this machine's rate on a plain float32 matrix
+product (2 threads, measured just after): how far a faster step at the same work could go.
 
 Data: an export of the example dataset's two objects (made first), or `--dataset DIR`.
 Run: .venv/bin/python benchmarks/bench_train.py [--baseline REV] [--iterations 120]
@@ -96,8 +99,31 @@ def step_split(dataset: Path, preset: str) -> dict:
     t = time.perf_counter()
     for i in range(5):
         tr.step(i + 4, batches[i + 3])
-    return {"load_ms": 1000 * load, "warm_ms": 1000 * warm,
-            "step_ms": 1000 * (time.perf_counter() - t) / 5}
+    step_ms = 1000 * (time.perf_counter() - t) / 5
+    return {"load_ms": 1000 * load, "warm_ms": 1000 * warm, "step_ms": step_ms,
+            **step_ceiling(tr, batches[0], step_ms)}
+
+
+def step_ceiling(tr, batch, step_ms: float) -> dict:
+    """GFLOP of one step's forward + backward (convolutions, products), the step's GFLOP/s,
+    and the GFLOP/s of a 1024^3 float32 matrix product on the same threads (best of 3 x 5)."""
+    import time
+
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+    with FlopCounterMode(display=False) as fc:
+        tr.step(9, batch)
+    gflop = fc.get_total_flops() / 1e9
+    a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
+    a @ b
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(5):
+            a @ b
+        best = min(best, (time.perf_counter() - t) / 5)
+    return {"gflop": gflop, "step_gflops": gflop / (step_ms / 1000),
+            "gemm_gflops": 2 * 1024 ** 3 / best / 1e9}
 
 
 def main() -> None:
@@ -143,6 +169,9 @@ def main() -> None:
           f"({sp['warm_ms']:.0f} ms from cached windows), "
           f"forward + loss + backward + AdamW {sp['step_ms']:.0f} ms on "
           f"{__import__('torch').get_num_threads()} threads")
+    print(f"ceiling: {sp['gflop']:.1f} GFLOP per step (forward + backward), {sp['step_gflops']:.0f}"
+          f" GFLOP/s in the step against {sp['gemm_gflops']:.0f} GFLOP/s of a float32 1024^3 "
+          f"matrix product on the same threads ({sp['step_gflops'] / sp['gemm_gflops']:.0%})")
 
 
 if __name__ == "__main__":

@@ -28,6 +28,13 @@ class GenerateConfig:
     """JPEG quality."""
     distractors: int = 1
     """Procedural occluder shapes per tabletop image (not annotated)."""
+    front_occluders: int = 0
+    """More procedural occluders per tabletop image, each just in front of a random annotated
+    object as the camera sees it (LM-O's test objects are mostly partly hidden: 58 % below
+    0.9 visible, against 12 % of the tabletop instances without these)."""
+    front_prob: float = 1.0
+    """Share of tabletop images that get the front_occluders (the others none): 0.25 with 3
+    mixes occluded and open scenes as measured on LM-O (docs/generate.md)."""
     light_jitter: float = 0.2
     """Brightness and colour gain per instance: 1 +- this, tinted."""
     noise_sigma: float = 0.0
@@ -56,6 +63,8 @@ class GenerateConfig:
                  ("image_format", self.image_format in ("jpg", "png"), "jpg or png"),
                  ("jpg_quality", 1 <= self.jpg_quality <= 100, "1 to 100"),
                  ("distractors", self.distractors >= 0, ">= 0"),
+                 ("front_occluders", self.front_occluders >= 0, ">= 0"),
+                 ("front_prob", 0 <= self.front_prob <= 1, "in [0, 1]"),
                  ("light_jitter", 0 <= self.light_jitter < 1, "in [0, 1)"),
                  ("noise_sigma", self.noise_sigma >= 0, ">= 0"),
                  ("shadow_prob", 0 <= self.shadow_prob <= 1, "in [0, 1]"),

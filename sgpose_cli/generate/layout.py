@@ -21,7 +21,7 @@ import numpy as np
 from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.generate.distractors import distractor
-from sgpose_cli.geometry.rotations import camera_looking_at
+from sgpose_cli.geometry.rotations import camera_looking_at, random_rotation
 from sgpose_cli.splat.object_gaussian import ObjectGaussian
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -104,8 +104,11 @@ def place_on_table(footprints: list[float], rng: np.random.Generator, spread: fl
 
 def tabletop(objs: list[ObjectGaussian], vr: ViewRange, K: np.ndarray, width: int,
              height: int, rng: np.random.Generator, n_distractors: int = 0,
-             elev_min_deg: float = 10.0) -> SceneSpec:
-    """A tabletop scene of every object in `objs` (and distractors) and a camera over it."""
+             elev_min_deg: float = 10.0, n_front: int = 0, front_prob: float = 1.0
+             ) -> SceneSpec:
+    """A tabletop scene of every object in `objs` (and distractors) and a camera over it;
+    with probability front_prob, up to n_front more distractors float between a random
+    object and the camera (`front_of`; one that finds no free place is left out)."""
     size = float(np.median([o.diameter for o in objs]))
     ds = [distractor(rng, size * rng.uniform(0.6, 1.2)) for _ in range(n_distractors)]
     fps = [o.footprint for o in objs] + [d.footprint for d in ds]
@@ -122,10 +125,48 @@ def tabletop(objs: list[ObjectGaussian], vr: ViewRange, K: np.ndarray, width: in
     centre = target + dist * np.array([np.cos(elev) * np.cos(az), np.cos(elev) * np.sin(az),
                                        np.sin(elev)])
     Rc, tc = camera_looking_at(centre, target, UP, rng.normal(0, np.radians(5)))
+    balls = [(tw + Rw @ g.opaque.mean(0), g.diameter / 2) for g, (Rw, tw) in
+             zip(objs + ds, world)]
+    if n_front and front_prob < 1 and rng.random() >= front_prob:
+        n_front = 0
+    for _ in range(n_front):        # drawn after the camera: n_front = 0 leaves the stream
+        d, Rw = distractor(rng, size * rng.uniform(0.6, 1.2)), random_rotation(rng)
+        m, low = Rw @ d.opaque.mean(0), (d.opaque @ Rw.T)[:, 2].min()
+        q = front_of(balls[int(rng.integers(len(objs)))], centre, balls, d.diameter / 2,
+                     m[2] - low, rng)
+        if q is not None:           # q: the centre of its opaque surfels, its base >= 0
+            ds.append(d)
+            balls.append((q, d.diameter / 2))
+            world.append((Rw, q - m))
     poses = [(Rc @ Rw, Rc @ tw + tc) for Rw, tw in world]
     return SceneSpec(K, width, height,
                      [(o.obj_id, *poses[i]) for i, o in enumerate(objs)],
                      [(d, *poses[len(objs) + j]) for j, d in enumerate(ds)], Rc, tc)
+
+
+def front_of(ball: tuple[np.ndarray, float], cam: np.ndarray,
+             balls: list[tuple[np.ndarray, float]], r: float, lift: float,
+             rng: np.random.Generator, tries: int = 20) -> np.ndarray | None:
+    """A centre (3,) m for an occluder of radius r on the line of sight in front of the
+    object ball = (centre, radius) as the camera at cam sees it: towards the camera by 1-1.6
+    touching distances, off the line of sight by up to the object's radius, at least lift
+    above the table, clear of every (centre, radius) in balls; None when `tries` draws all
+    collide. It floats: low shapes on the table in front of an object seldom hide it from
+    the views' elevations, while LM-O's test objects are mostly partly hidden by their
+    neighbours (58 % below 0.9 visible, against 12 % of the tabletop instances without)."""
+    c, r0 = ball
+    ahead = (cam - c) / max(float(np.linalg.norm(cam - c)), 1e-9)
+    side = np.cross(ahead, UP)
+    side = side / max(float(np.linalg.norm(side)), 1e-9)
+    up = np.cross(side, ahead)
+    for _ in range(tries):
+        a, s = rng.uniform(0, 2 * np.pi), r0 * np.sqrt(rng.uniform())   # within r0 sideways
+        q = c + ahead * (r0 + r) * rng.uniform(1.0, 1.6) + s * (side * np.cos(a) +
+                                                                up * np.sin(a))
+        q[2] = max(q[2], lift)
+        if all(np.linalg.norm(q - b) >= r + rb for b, rb in balls):
+            return q
+    return None
 
 
 def sphere(obj: ObjectGaussian, vr: ViewRange, K: np.ndarray, width: int, height: int,

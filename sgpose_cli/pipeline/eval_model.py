@@ -69,7 +69,7 @@ def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray,
     solver's (R, t mm; the seconds added to time_s)."""
     from sgpose_cli.pose.infer import image_masks, ransac_pose
     from sgpose_cli.refine.pose import refine_pose
-    from sgpose_cli.refine.rgb import Observation, network_mask_trust
+    from sgpose_cli.refine.rgb import Observation, mask_trust
 
     f = e["roi"]
     hyps = [(e["R"], e["t"] / 1000.0)]
@@ -77,7 +77,7 @@ def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray,
     if alt is not None:
         hyps.append((alt[0], np.asarray(alt[1], float).ravel()))
     vis, full = image_masks(f, *img_f.shape[:2])
-    obs = Observation(img_f, K, vis, full, **network_mask_trust(refiner.cfg))
+    obs = Observation(img_f, K, vis, full, **mask_trust(refiner.cfg, "network"))
     r = refine_pose(refiner.objects[o], obs, hyps, refiner.cfg)
     e["R"], e["t"], e["time_s"] = r.R, r.t * 1000.0, e["time_s"] + r.seconds
 

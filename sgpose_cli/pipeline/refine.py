@@ -30,7 +30,7 @@ from sgpose_cli.refine.calibrate import calibrate_threshold
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.render import SurfelTensors
-from sgpose_cli.refine.rgb import Observation, network_mask_trust, projected_box
+from sgpose_cli.refine.rgb import Observation, mask_trust, projected_box
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.steps.config import resolve_checked, save_run_config
 from sgpose_cli.splat.object_gaussian import load_object
@@ -144,9 +144,8 @@ def refine_scene(ctx: StepContext, ds: io.BopDataset, split: str, scene, ests: l
                 continue
             s = objects[o]
             vis, full = masks.get(scene, im, o, img, K, projected_box(s, K, R, t), t)
-            trust = network_mask_trust(cfg) if masks.kind == "network" else {}
-            r = refine_pose(s, Observation(img, K, vis, full, dmap, **trust), [(R, t)], cfg,
-                            use_depth=dmap is not None)
+            obs = Observation(img, K, vis, full, dmap, **mask_trust(cfg, masks.kind))
+            r = refine_pose(s, obs, [(R, t)], cfg, use_depth=dmap is not None)
             seconds += r.seconds
             rows.append({**e, "R": r.R, "t": (r.t * 1000.0).reshape(3, 1)})
             done += 1

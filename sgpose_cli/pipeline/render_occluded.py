@@ -68,7 +68,8 @@ class SceneSource:
             o = objs[index % len(objs)]
             return layout.sphere(o, self.ranges[o.obj_id], self.K, self.w, self.h, rng)
         return layout.tabletop(objs, layout.merged(list(self.ranges.values())), self.K, self.w,
-                               self.h, rng, cfg.distractors)
+                               self.h, rng, cfg.distractors, n_front=cfg.front_occluders,
+                               front_prob=cfg.front_prob)
 
     def background(self, rng: np.random.Generator, width: int, height: int
                    ) -> tuple[np.ndarray, tuple | None]:

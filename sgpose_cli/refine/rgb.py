@@ -70,9 +70,12 @@ class Observation:
     turn_prior_px: float = 0.0        # > 0: the rotation's prior width instead of prior_px
 
 
-def network_mask_trust(cfg: RefineConfig) -> dict:
-    """The Observation fields for masks predicted by our network: its depth held unless
-    `net_mask_depth`, its rotation kept within `net_mask_turn_px` (config docstrings)."""
+def mask_trust(cfg: RefineConfig, source: str) -> dict:
+    """The Observation fields for masks from `source` ("network", "oracle", "file", "none"):
+    for our network's masks, its depth held unless `net_mask_depth` and its rotation kept
+    within `net_mask_turn_px` (config docstrings); none for the others."""
+    if source != "network":
+        return {}
     return {"hold_depth": not cfg.net_mask_depth, "turn_prior_px": cfg.net_mask_turn_px}
 
 
