@@ -33,8 +33,8 @@ class GenerateConfig:
     object as the camera sees it (LM-O's test objects are mostly partly hidden: 58 % below
     0.9 visible, against 12 % of the tabletop instances without these)."""
     front_prob: float = 1.0
-    """Share of tabletop images that get the front_occluders (the others none): 0.25 with 3
-    mixes occluded and open scenes as measured on LM-O (docs/generate.md)."""
+    """Share of tabletop images that get the front_occluders (the others none): with 3 at
+    0.25, 79 % of the LM-O objects' instances are at least 0.9 visible (docs/generate.md)."""
     light_jitter: float = 0.2
     """Brightness and colour gain per instance: 1 +- this, tinted."""
     noise_sigma: float = 0.0
