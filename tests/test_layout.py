@@ -59,7 +59,7 @@ def test_front_occluders_stand_before_an_object_and_leave_the_rest_of_the_scene(
         # bounding balls in the camera frame: a front occluder's overlaps no other's (those
         # on the table are kept apart by their footprints instead)
         balls = [(R @ g.opaque.mean(0) + t, g.diameter / 2) for g, (_, R, t) in
-                 zip(objs, [(o, R, t) for o, R, t in spec.instances])]
+                 zip(objs, spec.instances)]
         balls += [(R @ d.opaque.mean(0) + t, d.diameter / 2) for d, R, t in spec.distractors]
         for i in range(len(objs) + 1, len(balls)):
             for j in range(i):

@@ -125,10 +125,10 @@ def tabletop(objs: list[ObjectGaussian], vr: ViewRange, K: np.ndarray, width: in
     centre = target + dist * np.array([np.cos(elev) * np.cos(az), np.cos(elev) * np.sin(az),
                                        np.sin(elev)])
     Rc, tc = camera_looking_at(centre, target, UP, rng.normal(0, np.radians(5)))
-    balls = [(tw + Rw @ g.opaque.mean(0), g.diameter / 2) for g, (Rw, tw) in
-             zip(objs + ds, world)]
     if n_front and front_prob < 1 and rng.random() >= front_prob:
         n_front = 0
+    balls = [(tw + Rw @ g.opaque.mean(0), g.diameter / 2) for g, (Rw, tw) in
+             zip(objs + ds, world)] if n_front else []
     for _ in range(n_front):        # drawn after the camera: n_front = 0 leaves the stream
         d, Rw = distractor(rng, size * rng.uniform(0.6, 1.2)), random_rotation(rng)
         m, low = Rw @ d.opaque.mean(0), (d.opaque @ Rw.T)[:, 2].min()
