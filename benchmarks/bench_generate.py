@@ -1,9 +1,10 @@
 """Synthetic data generation: tabletop scenes per second end to end (layout, background, render,
 masks, XYZ, encode + write as render-occluded runs them), for the numba forward-only pass and
-the PyTorch reference path, shadows on every image and backgrounds cut from the views (each
-against the first row), supersampled renders (`--supersample 1,2`: each factor against the
-first), with the GT mesh z-buffer renderer on the same scenes (joint +
-per-instance masks, what `sgpose masks` does) as a second baseline, all in one run.
+the PyTorch reference path, shadows on every image, backgrounds cut from the views and 3
+front occluders on every image (each against the first row), supersampled renders
+(`--supersample 1,2`: each factor against the first), with the GT mesh z-buffer renderer on
+the same scenes (joint + per-instance masks, what `sgpose masks` does) as a second baseline,
+all in one run.
 
 Objects: the reconstructions of a workspace (`--workspace WS --obj ape,can,...`, e.g. the LM-O
 workspace of bench_reconstruct.py); without one, short reconstructions of the example dataset's
@@ -134,6 +135,8 @@ def main() -> None:
                         (0, 1), n, out / "shadow")
     viewbg = run_fast(SceneSource(ws, replace(source.cfg, view_bg_ratio=1.0), objects, None,
                                   None, view_backgrounds(ws, ids)), (0, 1), n, out / "views")
+    front = run_fast(SceneSource(ws, replace(source.cfg, front_occluders=3), objects, None),
+                     (0, 1), n, out / "front")
     specs = specs_of(source, (0, 1), n)
     ref = run_reference(objects, specs[:a.reference_scenes])
     mesh = run_meshes(gt_models, specs) if gt_models is not None else None
@@ -155,7 +158,8 @@ def main() -> None:
           f"{1000 * again['total_s'] / n:>10.1f}")
     fast = min(fast, again, key=lambda o: o["total_s"])
     base = fast['background_s'] + fast['render_s']
-    for label, o in (("shadows on every image", shadowed), ("view backgrounds", viewbg)):
+    for label, o in (("shadows on every image", shadowed), ("view backgrounds", viewbg),
+                     ("3 front occluders per image", front)):
         print(f"{label:<34}{n / o['total_s']:>10.2f}{1000 * o['total_s'] / n:>10.1f}"
               f"   background+render x{(o['background_s'] + o['render_s']) / base:.2f}"
               f", end to end x{o['total_s'] / fast['total_s']:.2f} of the faster of the two")
