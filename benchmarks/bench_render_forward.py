@@ -7,8 +7,10 @@ Object: an LM-O workspace's reconstruction (`--workspace WS --obj 1`, e.g. bench
 else bench_rasterizer.py's "surface" scene (a bumpy sphere of `--surfels` tangent surfels).
 The camera sees the object from 0.9 m (LM-O's K) and each ROI spans 1.5x its projection, as
 `refine/rgb.roi_frame` cuts it; 384 px is the size of a supersampled reference render. Prints
-the median ms of each size and the ratio, and the largest alpha and colour differences between
-the two (the baseline computes in float32, the forward path in float64).
+the median ms of each size and the ratio, the forward path without its row spans (every rect
+tested pixel by pixel, `span_from` off; the maps must be identical) and the spans' gain, and the
+largest alpha and colour differences between the forward path and the baseline (the baseline
+computes in float32, the forward path in float64).
 Run: .venv/bin/python benchmarks/bench_render_forward.py [--workspace WS --obj 1] [--repeat 20]
 """
 
@@ -58,8 +60,8 @@ def main() -> None:
     scale = 1.5 * float((uv.max(1) - uv.min(1)).max())
     centre = (K_LMO @ t / t[2])[:2]
     print(f"{len(means)} surfels, ROI {scale:.0f} image px, 2 threads")
-    print(f"{'px':>5} {'baseline ms':>12} {'forward ms':>11} {'ratio':>6} {'d alpha':>9} "
-          f"{'d rgb':>9}")
+    print(f"{'px':>5} {'baseline ms':>12} {'forward ms':>11} {'ratio':>6} {'no spans ms':>12} "
+          f"{'span gain':>9} {'d alpha':>9} {'d rgb':>9}")
     for size in SIZES:
         K = groi.roi_K(K_LMO, centre, scale, size)
 
@@ -70,11 +72,15 @@ def main() -> None:
                                          torch.eye(3), torch.tensor(t, dtype=torch.float32),
                                          size, size, sh_degree=deg)
         new = lambda: render_forward(arrays, K, R, t, size, size)  # noqa: E731
-        tb, tn = timeit(base, a.repeat), timeit(new, a.repeat)
-        rb, rn = base(), new()
+        # every rect tested pixel by pixel: the forward path before the row spans
+        nospan = lambda: render_forward(arrays, K, R, t, size, size, span_from=10 ** 9)  # noqa
+        tb, tn, ts = timeit(base, a.repeat), timeit(new, a.repeat), timeit(nospan, a.repeat)
+        rb, rn, rs = base(), new(), nospan()
+        if any(not np.array_equal(rn[k], rs[k]) for k in rn):
+            raise SystemExit("the row spans changed a map")
         da, dc = (float(np.abs(rn[k] - rb[k].double().numpy()).max()) for k in ("alpha", "rgb"))
-        print(f"{size:5d} {tb * 1000:12.2f} {tn * 1000:11.2f} {tb / tn:5.2f}x {da:9.1e} "
-              f"{dc:9.1e}")
+        print(f"{size:5d} {tb * 1000:12.2f} {tn * 1000:11.2f} {tb / tn:5.2f}x {ts * 1000:12.2f} "
+              f"{ts / tn:8.2f}x {da:9.1e} {dc:9.1e}")
 
 
 if __name__ == "__main__":

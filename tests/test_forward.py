@@ -99,3 +99,61 @@ def test_sh_degree_must_match_the_coefficients():
     means, quats, scales, opac, sh, *_ = rotated(0)
     with pytest.raises(ValueError, match="needs 16 coefficients"):
         SurfelArrays.of(means, quats, scales, opac, sh[:, :4], sh_degree=3)
+
+
+def _grazing_scene(seed: int, n: int = 60, size: int = 96):
+    """Large surfels at every tilt, grazing ones included, filling a size x size camera: rects
+    tens of pixels wide, where the row spans matter."""
+    g = np.random.default_rng(seed)
+    means = g.uniform(-0.3, 0.3, (n, 3))
+    means[-4:, 2] = -1.1                       # four large ones 0.4 m from the camera, whose
+    means = torch.from_numpy(means)            # cutoff ellipse is a hyperbola in the image
+    axis = g.normal(size=(n, 3))
+    axis[: n // 4, 2] = 1e-3 * g.normal(size=n // 4)       # a quarter nearly edge-on
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    # the quaternion turning z onto each axis (its normal), about z x axis
+    half = np.arccos(np.clip(axis[:, 2], -1, 1)) / 2
+    turn = np.cross([0.0, 0.0, 1.0], axis)
+    turn /= np.maximum(np.linalg.norm(turn, axis=1, keepdims=True), 1e-12)
+    quats = torch.from_numpy(np.hstack([np.cos(half)[:, None], np.sin(half)[:, None] * turn]))
+    scales = g.uniform(0.02, 0.15, (n, 2))
+    scales[-4:] = 0.3
+    scales = torch.from_numpy(scales)
+    opac = torch.from_numpy(g.uniform(0.05, 1.0, n))
+    rgb = torch.from_numpy(g.uniform(size=(n, 3)))
+    K = np.array([[1.2 * size, 0, size / 2 - 0.5], [0, 1.2 * size, size / 2 - 0.5], [0, 0, 1]])
+    return SurfelArrays.of(means, quats, scales, opac, rgb), K, np.eye(3), np.array([0, 0, 1.5])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_row_spans_hold_every_kept_pixel(seed):
+    """Every pixel of a rect that passes the pair test lies inside its row's `_row_span`, so
+    the maps with spans equal those without them bit for bit (and the spans cut pixels)."""
+    from sgpose_cli.splat.constants import ALPHA_THRESHOLD, NEAR_N
+    from sgpose_cli.splat.fast import _kept_at, _row_span
+    s, K, R, t = _grazing_scene(seed)
+    P = project_arrays(s, K, R, t, 96, 96)
+    M, c2d, rect = P["M"], P["c2d"], P["rect"]
+    inside = outside = 0
+    for k in np.flatnonzero(P["valid"]):
+        lim = 2.0 * np.log(s.opacity[k] / ALPHA_THRESHOLD)
+        m = M[k]
+        for yi in range(rect[k, 1], rect[k, 3] + 1):
+            y = float(yi)
+            hv = (y * m[6] - m[3], y * m[7] - m[4], y * m[8] - m[5])
+            xa, xb = _row_span(m[0], m[1], m[2], m[6], m[7], m[8], *hv, c2d[k, 0], c2d[k, 1],
+                               y, lim, rect[k, 0], rect[k, 2])
+            for xi in range(rect[k, 0], rect[k, 2] + 1):
+                kept = _kept_at(m[0], m[1], m[2], m[6], m[7], m[8], *hv, c2d[k, 0], c2d[k, 1],
+                                float(xi), y, lim, NEAR_N, s.opacity[k])[0]
+                if xa <= xi <= xb:
+                    inside += kept
+                else:
+                    assert not kept, (k, yi, xi)
+                    outside += 1
+    assert inside > 1000 and outside > 0.2 * inside           # the spans do cut pixels
+    with_spans = render_forward(s, K, R, t, 96, 96, span_from=1)
+    without = render_forward(s, K, R, t, 96, 96, span_from=10 ** 6)
+    assert with_spans["alpha"].max() > 0.5
+    for k in MAPS:
+        np.testing.assert_array_equal(with_spans[k], without[k], err_msg=k)

@@ -17,7 +17,7 @@ from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.icp import refine_icp
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.geometry.roi import block_mean, window_K
-from sgpose_cli.refine.render import SurfelTensors, render_coverage, render_roi
+from sgpose_cli.refine.render import SurfelTensors, render_coverage, render_roi, render_rois
 from sgpose_cli.refine.rgb import (Observation, _Level, apply, level_start, params_of,
                                    roi_frame)
 from sgpose_cli.splat.object_gaussian import load_object
@@ -133,6 +133,25 @@ def test_a_known_perturbation_is_recovered(recon_ws, example_root, im):
     # issue #28 asks < 1 deg / 2 mm: met on AVX-512 hosts; on an AVX2 one (other float
     # rounding in the short reconstruction and the renders) image 3 ends at 1.03 deg / 1.41 mm
     assert deg < 1.25 and mm < 2.0, (deg, mm)
+
+
+def test_renders_side_by_side_equal_one_by_one(recon_ws, example_root):
+    """Two renders at once (one thread each) give the maps of one render at a time (rows
+    split between the threads), bit for bit, and refine_rgb with two hypotheses and the
+    Jacobians side by side (threads 2) ends where the one-by-one refiner (threads 1) does."""
+    s, obs, R, t = _scene(recon_ws, example_root, 0)
+    hyps = [_perturb(R, t, 6.0, 12.0, 1), _perturb(R, t, 12.0, 25.0, 2)]
+    fr = roi_frame(s, obs, *hyps[0], 1.0, RefineConfig())
+    both = render_rois(s, hyps, fr.K, fr.size, workers=2)
+    for (Rh, th), ren in zip(hyps, both):
+        one = render_roi(s, Rh, th, fr.K, fr.size)
+        for k in ("rgb", "alpha", "depth"):
+            np.testing.assert_array_equal(ren[k], one[k], err_msg=k)
+    a = refine_pose(s, obs, hyps, RefineConfig(threads=1))
+    b = refine_pose(s, obs, hyps, RefineConfig(threads=2))
+    np.testing.assert_array_equal(a.R, b.R)
+    np.testing.assert_array_equal(a.t, b.t)
+    assert a.cost == b.cost and a.renders == b.renders and a.history == b.history
 
 
 def test_recovery_holds_with_an_occluder_and_its_mask(recon_ws, example_root):

@@ -96,7 +96,8 @@ class RefineConfig:
     icp_max_dist_mm: float = 20.0
     """Correspondences farther than this are dropped (mm)."""
     threads: int = 2
-    """torch threads."""
+    """torch threads, and on CPU the renders made side by side (a Jacobian's, the hypotheses'
+    first levels), each then on one thread; 1 renders one at a time on numba's threads."""
     device: str = ""
     """auto, cpu, cuda or cuda:N (empty: $SGPOSE_DEVICE, else auto) of the renders."""
 

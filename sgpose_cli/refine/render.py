@@ -7,8 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
@@ -83,6 +87,42 @@ def render_roi(s: SurfelTensors, R: np.ndarray, t: np.ndarray, K: np.ndarray, si
     return {"rgb": out["rgb"].cpu().numpy().astype(np.float64),
             "alpha": out["alpha"].cpu().numpy().astype(np.float64),
             "depth": out["depth_median"].cpu().numpy().astype(np.float64)}
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """A process-wide pool of `workers` render threads, each rendering on one numba thread
+    (numba's thread count is per thread)."""
+    with _POOLS_LOCK:
+        if workers not in _POOLS:
+            _POOLS[workers] = ThreadPoolExecutor(
+                workers, thread_name_prefix="sgpose-render",
+                initializer=lambda: numba.set_num_threads(1))
+        return _POOLS[workers]
+
+
+def side_by_side(s: SurfelTensors, fn: Callable, items: list, workers: int = 2) -> list:
+    """[fn(x) for x in items], on CPU `workers` at once in the render threads, each rendering
+    on one numba thread; in order on one thread on CUDA, with one item or worker, and inside a
+    render thread (no nesting). fn must not share mutable state between items. Why: a small
+    ROI's render spends about half its time in the projection, SH and ordering, which run on
+    one thread, so two whole renders side by side use 2 cores better than one render's rows
+    split between them; the maps are the same bit for bit (a pixel blends its surfels in the
+    same order whichever thread owns its row)."""
+    if s.means.device.type != "cpu" or workers < 2 or len(items) < 2 or \
+            threading.current_thread().name.startswith("sgpose-render"):
+        return [fn(x) for x in items]
+    _ = s.arrays                                   # made once, before the threads read it
+    return list(_pool(workers).map(fn, items))
+
+
+def render_rois(s: SurfelTensors, poses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray,
+                size: int, workers: int = 2) -> list[dict[str, np.ndarray]]:
+    """`render_roi` at each (R, t m) of poses, `side_by_side`."""
+    return side_by_side(s, lambda rt: render_roi(s, rt[0], rt[1], K, size), poses, workers)
 
 
 REFERENCE_MAX_SIDE = 192

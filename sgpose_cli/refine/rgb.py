@@ -31,10 +31,11 @@ conditioned as the in-plane terms):
   the image motion of the in-plane parameters (`_Level.bias_at`), and re-estimated whenever
   the out-of-plane turns have moved `rebias_px` (the others `rewarp_px`).
 
-The Jacobian is by forward differences (6 renders of `render.render_roi`, `step_px` apart),
-then kept up to date by Broyden's rank-one rule from each trial step (one render); a step is
-accepted only when it lowers the cost, so the refinement never moves a pose that no step
-improves. Several hypotheses run the first level each; the lowest cost goes on. The last
+The Jacobian is by forward differences (6 renders, `step_px` apart, two at a time on
+`threads` 2: `render.render_rois`), then kept up to date by Broyden's rank-one rule from each
+trial step (one render); a step is accepted only when it lowers the cost, so the refinement
+never moves a pose that no step improves. Several hypotheses run the first level each, side by
+side (`render.side_by_side`); the lowest cost goes on. The last
 level starts from the coarse levels' pose only if its own cost there is lower than at the
 initial pose (`last_level_guard`): a coarse level can move an exact pose by more than the last
 level takes back.
@@ -53,7 +54,8 @@ from sgpose_cli.geometry.camera import EMPTY_BOX, mask_box_xyxy, project_centre,
 from sgpose_cli.pose.geometry import roi_box
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.render import (REFERENCE_MAX_SIDE, SurfelTensors, coverage_factor,
-                                      render_coverage, render_roi)
+                                      render_coverage, render_roi, render_rois,
+                                      side_by_side)
 from sgpose_cli.splat.constants import FILTER_SIZE
 
 
@@ -301,13 +303,21 @@ class _Level:
     def pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return apply(self.R, self.t, p, self.obs.K, self.fr)
 
-    def raw(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(silhouette, photometric, depth) residuals of the pose p, its render less the bias
-        (the depth from the render itself; empty without observed depth)."""
-        if np.array_equal(p, self.p_ref):
+    def render_many(self, ps: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        """The level's renders at each p, side by side (`render_rois`)."""
+        self.renders += len(ps)
+        return render_rois(self.s, [self.pose(p) for p in ps], self.fr.K, self.fr.size,
+                           self.cfg.threads)
+
+    def raw(self, p: np.ndarray, out: dict | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(silhouette, photometric, depth) residuals of the pose p, its render (given as out,
+        or made) less the bias (the depth from the render itself; empty without observed
+        depth)."""
+        if out is None and np.array_equal(p, self.p_ref):
             ren, out = self.start, self.start_depth
         else:
-            out = self._render(p)
+            out = self._render(p) if out is None else out
             ren = {k: out[k] - b for k, b in self.bias_at(p).items()}
         if self.blur > 0:
             ren = {k: _blur(v, self.blur) for k, v in ren.items()}
@@ -334,9 +344,10 @@ class _Level:
 def _jacobian(lv: _Level, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     """(N,6) forward differences of the weighted residuals at p (6 renders)."""
     h = lv.cfg.step_px
-    cols = [(lv.vector(*lv.raw(p + h * e)) - r) / h if i < 5 or not lv.hold_depth
-            else np.zeros_like(r) for i, e in enumerate(np.eye(6))]
-    return np.stack(cols, 1)
+    n = 5 if lv.hold_depth else 6                  # a held depth has no column
+    ps = [p + h * e for e in np.eye(6)[:n]]
+    cols = [(lv.vector(*lv.raw(q, out)) - r) / h for q, out in zip(ps, lv.render_many(ps))]
+    return np.stack(cols + [np.zeros_like(r)] * (6 - n), 1)
 
 
 def level_start(lv: _Level) -> tuple[np.ndarray, float]:
@@ -390,13 +401,19 @@ def refine_rgb(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.nda
     """The refined pose of the best hypothesis (R, t in m): every hypothesis runs the first
     level, the lowest cost runs the others."""
     t0 = time.perf_counter()
-    renders, best = 0, None
-    for R, t in hypotheses:
-        lv = _Level(s, obs, R, t, R, t, 0, cfg)
+
+    def first_level(Rt: tuple[np.ndarray, np.ndarray]) -> tuple:
+        lv = _Level(s, obs, *Rt, *Rt, 0, cfg)
         p, cost = lm_level(lv, cfg.iterations[0])
-        renders += lv.renders
-        if best is None or cost < best[2]:
-            best = (*lv.pose(p), cost, (R, t))
+        return (*lv.pose(p), cost, Rt), lv.renders
+
+    # the hypotheses run side by side (their renders then on one thread each)
+    runs = side_by_side(s, first_level, list(hypotheses), cfg.threads)
+    renders = sum(n for _, n in runs)
+    best = runs[0][0]
+    for run, _ in runs[1:]:
+        if run[2] < best[2]:
+            best = run
     R, t, cost, (R0, tt0) = best
     history = [cost]
     for level in range(1, len(cfg.levels)):

@@ -16,6 +16,7 @@ Derivation, with w_i = alpha_i T_i and g_w the loss gradient w.r.t. w_i:
 
 from __future__ import annotations
 
+import math
 import sys
 
 import numba
@@ -26,6 +27,10 @@ from numba import njit, prange
 from sgpose_cli.splat.constants import (ALPHA_THRESHOLD, FAR_N, MAX_ALPHA, MEDIAN_T, NEAR_N,
                                         T_THRESHOLD)
 from sgpose_cli.splat.project import Projected
+
+SPAN_MIN_WIDTH = 8
+"""Rects this wide (px) or wider visit only each row's span that can pass the pair test
+(`_row_span`); narrower ones every pixel: a span costs about as much as a few pixel tests."""
 
 N_OUT = 11  # C(3), A, D, N(3), distortion, distortion_l1, median depth
 N_GRAD = 18  # m_x(3), m_y(3), m_w(3), c2d(2), opacity, rgb(3), normal(3)
@@ -110,6 +115,41 @@ def _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, x, y, lim, nea
 
 
 @njit(cache=True, inline="always")
+def _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y, lim, x0, x1):
+    """(first, last) pixel columns of row y inside [x0, x1] that may pass `_kept_at` (rho <=
+    lim): the union of the ray-splat ellipse's chord and the low-pass circle's, widened by a
+    pixel for rounding. Along a row, u and v are ratios of linear functions of x with the
+    common denominator pz = c x + d, so rho3d <= lim is the quadratic (a1 x + b1)^2 +
+    (a2 x + b2)^2 - lim (c x + d)^2 <= 0; where it does not bound an interval in x (its
+    leading term not clearly positive: a surfel seen near edge-on) the whole [x0, x1] is
+    kept. Pixels outside the span fail the test, so skipping them changes no output."""
+    a1, b1 = mw1 * hv2 - mw2 * hv1, mx2 * hv1 - mx1 * hv2
+    a2, b2 = mw2 * hv0 - mw0 * hv2, mx0 * hv2 - mx2 * hv0
+    c, d = mw0 * hv1 - mw1 * hv0, mx1 * hv0 - mx0 * hv1
+    lo, hi = np.inf, -np.inf
+    r2 = 0.5 * lim - (cy - y) * (cy - y)                 # the circle rho2d <= lim on this row
+    if r2 >= 0.0:
+        h = math.sqrt(r2)
+        lo, hi = cx - h, cx + h
+    qa = a1 * a1 + a2 * a2 - lim * c * c
+    scale = a1 * a1 + a2 * a2 + lim * c * c
+    if not qa > 1e-6 * scale:
+        return x0, x1
+    qb = a1 * b1 + a2 * b2 - lim * c * d
+    disc = qb * qb - qa * (b1 * b1 + b2 * b2 - lim * d * d)
+    if disc >= 0.0:
+        h = math.sqrt(disc)
+        lo, hi = min(lo, (-qb - h) / qa), max(hi, (-qb + h) / qa)
+    if lo != lo or hi != hi:
+        return x0, x1                                    # NaN: no claim
+    if lo > hi:
+        return x0, x0 - 1                                # neither reaches this row
+    first = max(float(x0), math.floor(lo) - 1.0)         # clamped before int(): lo may be huge
+    last = min(float(x1), math.ceil(hi) + 1.0)
+    return int(first), int(last)
+
+
+@njit(cache=True, inline="always")
 def _kept(M, c2d, opac, k, x, y, lim, near):
     """`_kept_at` of surfel k at pixel (x, y), its terms read from M (N,9) and c2d."""
     mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
@@ -131,10 +171,15 @@ def _prepass(M, c2d, opac, rect, order, cand_off, W, near, out_pix, kept):
         my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
         mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
         cx, cy, o = c2d[k, 0], c2d[k, 1], opac[k]
+        wide = rect[k, 2] - rect[k, 0] + 1 >= SPAN_MIN_WIDTH
         for yi in range(rect[k, 1], rect[k, 3] + 1):
             y = float(yi)
             hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
-            for xi in range(rect[k, 0], rect[k, 2] + 1):
+            xa, xb = rect[k, 0], rect[k, 2]
+            if wide:
+                xa, xb = _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y, lim,
+                                   xa, xb)
+            for xi in range(xa, xb + 1):
                 if _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, float(xi), y,
                             lim, near, o)[0]:
                     out_pix[base + cnt] = yi * W + xi
@@ -353,8 +398,27 @@ def _buffer(key: str, n: int, dtype) -> np.ndarray:
 def depth_order(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """int64 indices of the valid surfels by centre depth (N), ties in index order: the order
     every pixel blends its pairs in."""
-    order = np.argsort(depth, kind="stable")
-    return order[valid[order]].astype(np.int64)
+    idx = np.flatnonzero(valid)
+    d = depth[idx]
+    # numpy's stable sort of floats is a timsort, 3-4x slower than its introsort; the two
+    # differ only in the order of tied depths (cloned surfels share one), put back in
+    # index order after it
+    o = np.argsort(d)
+    _ties_by_index(d[o], o)
+    return idx[o].astype(np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _ties_by_index(ds, o):
+    """Sort each run of equal values in ds (sorted) by its entries of o, in place."""
+    i, n = 0, ds.shape[0]
+    while i < n:
+        j = i + 1
+        while j < n and ds[j] == ds[i]:
+            j += 1
+        if j - i > 1:
+            o[i:j] = np.sort(o[i:j])
+        i = j
 
 
 def build_pairs_fast(P: Projected, width: int, height: int, near: float = NEAR_N

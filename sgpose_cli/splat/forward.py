@@ -7,7 +7,8 @@ each render then projects every surfel in one compiled loop (`_project`: the sam
 `project.project`, after diff-surfel-rasterization's `compute_transmat` / `compute_aabb`),
 evaluates its SH colour along the view ray (`_sh_colours`: `sh.eval_sh`), and blends the
 surfels in depth order straight into the maps a comparison reads (`_splat`): no per-pixel pair
-lists, no binning, and a pixel that has stopped costs one load per later surfel. The maps
+lists, no binning, a pixel that has stopped costs one load per later surfel, and a wide rect
+is visited only along each row's span where the pair test can pass. The maps
 equal `rasterize_surfels`'s (tests compare them with both of its back ends and with the literal
 per-pixel loop, in float64).
 
@@ -30,7 +31,7 @@ from numba import njit, prange
 
 from sgpose_cli.splat.constants import (ALPHA_THRESHOLD, FILTER_SIZE, MEDIAN_T, NEAR_N,
                                         SIGMA_CUTOFF, T_THRESHOLD)
-from sgpose_cli.splat.fast import _alpha, _kept, depth_order
+from sgpose_cli.splat.fast import SPAN_MIN_WIDTH, _alpha, _kept_at, _row_span, depth_order
 from sgpose_cli.splat.project import cutoff_sigmas, quat_to_rotmat
 from sgpose_cli.splat.sh import C0, C1, C2, C3
 
@@ -103,7 +104,7 @@ def _rot(R, x, y, z):
             R[2, 0] * x + R[2, 1] * y + R[2, 2] * z)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _project(means, tu, tv, axis, opac, cut, K, R, t, W, H, near, M, c2d, normal, depth, rect,
              valid):
     """Per surfel k: M (rows m_x, m_y, m_w of K [R tu | R tv | R p + t]), the low-pass centre
@@ -147,7 +148,7 @@ def _project(means, tu, tv, axis, opac, cut, K, R, t, W, H, near, M, c2d, normal
             rect[k, 0], rect[k, 1], rect[k, 2], rect[k, 3] = 0, 0, -1, -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sh_colours(degree, sh, means, cam, out):
     """rgb = max(SH(dir) + 0.5, 0) along the unit ray from the camera centre to each surfel
     (`sh.eval_sh`); degree -1: sh holds plain RGB."""
@@ -178,32 +179,49 @@ def _sh_colours(degree, sh, means, cam, out):
             out[k, ch] = max(v + 0.5, 0.0)
 
 
-@njit(cache=True, parallel=True)
-def _splat(order, M, c2d, opac, rgb, rect, W, near, nb, T, out):
+@njit(cache=True, parallel=True, nogil=True)
+def _splat(order, M, c2d, opac, rgb, rect, W, near, nb, span_from, T, out):
     """Blend the surfels in centre-depth `order` into T (H*W) and out (H*W, 5: premultiplied
     colour, alpha-weighted depth, median depth), pixel by pixel in that order: thread b owns
     the rows y = b mod nb and visits every surfel's rect there, so each pixel sees its pairs in
     the order `fast._bin` would list them, with the pre-pass's pair test and the forward's stop
     before T < 1e-4 (T set to -T: the pixel takes no more pairs). Same arithmetic as
-    `fast._prepass` + `fast._forward`, without the pair lists that a backward pass needs."""
+    `fast._prepass` + `fast._forward`, without the pair lists that a backward pass needs;
+    rects at least span_from px wide visit each row's `_row_span` only (at 384 px about
+    half of a rect's pixels lie outside it)."""
     for b in prange(nb):
         for r in range(order.shape[0]):
             k = order[r]
             y_first = rect[k, 1] + (b - rect[k, 1]) % nb
             if y_first > rect[k, 3]:
                 continue
-            lim = 2.0 * np.log(opac[k] / ALPHA_THRESHOLD)
+            # the surfel's terms read once (the output arrays may alias M for all the compiler
+            # knows, so it would load them again at every pixel)
+            o = opac[k]
+            lim = 2.0 * np.log(o / ALPHA_THRESHOLD)
+            mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
+            my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
+            mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
+            cx, cy = c2d[k, 0], c2d[k, 1]
+            c0, c1, c2 = rgb[k, 0], rgb[k, 1], rgb[k, 2]
+            wide = rect[k, 2] - rect[k, 0] + 1 >= span_from
             for yi in range(y_first, rect[k, 3] + 1, nb):
-                for xi in range(rect[k, 0], rect[k, 2] + 1):
+                y = float(yi)
+                hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
+                xa, xb = rect[k, 0], rect[k, 2]
+                if wide:
+                    xa, xb = _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y,
+                                       lim, xa, xb)
+                for xi in range(xa, xb + 1):
                     pix = yi * W + xi
                     Tp = T[pix]
                     if Tp < 0.0:
                         continue                        # stopped
-                    x, y = float(xi), float(yi)
-                    ok, rho, z = _kept(M, c2d, opac, k, x, y, lim, near)
+                    ok, rho, z = _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy,
+                                          float(xi), y, lim, near, o)
                     if not ok:
                         continue
-                    alpha = _alpha(opac[k], rho)
+                    alpha = _alpha(o, rho)
                     if Tp * (1.0 - alpha) < T_THRESHOLD:
                         T[pix] = -Tp
                         continue
@@ -211,9 +229,9 @@ def _splat(order, M, c2d, opac, rgb, rect, W, near, nb, T, out):
                     out[pix, 3] += w * z
                     if Tp > MEDIAN_T:
                         out[pix, 4] = z
-                    out[pix, 0] += w * rgb[k, 0]
-                    out[pix, 1] += w * rgb[k, 1]
-                    out[pix, 2] += w * rgb[k, 2]
+                    out[pix, 0] += w * c0
+                    out[pix, 1] += w * c1
+                    out[pix, 2] += w * c2
                     T[pix] = Tp * (1.0 - alpha)
 
 
@@ -236,17 +254,20 @@ def project_arrays(s: SurfelArrays, K: np.ndarray, R: np.ndarray, t: np.ndarray,
 
 
 def render_forward(s: SurfelArrays, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int,
-                   height: int, near: float = NEAR_N) -> dict[str, np.ndarray]:
+                   height: int, near: float = NEAR_N, span_from: int = SPAN_MIN_WIDTH
+                   ) -> dict[str, np.ndarray]:
     """The object at pose (R, t) seen by camera K (3,3), width x height px: float64 maps rgb
     (H,W,3) premultiplied over black, alpha (H,W), depth_expected (H,W; D/A, 0 where A = 0)
-    and depth_median (H,W; 0 where none), as `rasterize_surfels` gives them."""
+    and depth_median (H,W; 0 where none), as `rasterize_surfels` gives them. span_from: rects
+    at least this wide (px) visit only each row's span that can pass the pair test
+    (`fast._row_span`); the maps are the same for any value, only the time differs."""
     P = project_arrays(s, K, R, t, width, height, near)
     order = depth_order(P["depth"], P["valid"])
     HW = width * height
     T, out = np.ones(HW), np.zeros((HW, 5))
     nb = max(1, min(numba.get_num_threads(), height))
-    _splat(order, P["M"], P["c2d"], s.opacity, P["rgb"], P["rect"], width, float(near), nb, T,
-           out)
+    _splat(order, P["M"], P["c2d"], s.opacity, P["rgb"], P["rect"], width, float(near), nb,
+           span_from, T, out)
     A = 1.0 - np.abs(T)
     with np.errstate(divide="ignore", invalid="ignore"):
         dexp = np.where(A > 0, out[:, 3] / np.where(A > 0, A, 1.0), 0.0)
