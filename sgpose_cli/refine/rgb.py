@@ -31,7 +31,7 @@ conditioned as the in-plane terms):
   the image motion of the in-plane parameters (`_Level.bias_at`), and re-estimated whenever
   the out-of-plane turns have moved `rebias_px` (the others `rewarp_px`).
 
-The Jacobian is by forward differences (6 renders, `step_px` apart, two at a time on
+The Jacobian is by forward differences (5-6 renders, `step_px` apart, two at a time on
 `threads` 2: `render.render_rois`), then kept up to date by Broyden's rank-one rule from each
 trial step (one render); a step is accepted only when it lowers the cost, so the refinement
 never moves a pose that no step improves. Several hypotheses run the first level each, side by
@@ -342,7 +342,8 @@ class _Level:
 
 
 def _jacobian(lv: _Level, p: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """(N,6) forward differences of the weighted residuals at p (6 renders)."""
+    """(N,6) forward differences of the weighted residuals at p (6 renders, 5 with the depth
+    held, made side by side)."""
     h = lv.cfg.step_px
     n = 5 if lv.hold_depth else 6                  # a held depth has no column
     ps = [p + h * e for e in np.eye(6)[:n]]
@@ -410,11 +411,7 @@ def refine_rgb(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.nda
     # the hypotheses run side by side (their renders then on one thread each)
     runs = side_by_side(s, first_level, list(hypotheses), cfg.threads)
     renders = sum(n for _, n in runs)
-    best = runs[0][0]
-    for run, _ in runs[1:]:
-        if run[2] < best[2]:
-            best = run
-    R, t, cost, (R0, tt0) = best
+    R, t, cost, (R0, tt0) = min((run for run, _ in runs), key=lambda run: run[2])  # first of ties
     history = [cost]
     for level in range(1, len(cfg.levels)):
         lv = _Level(s, obs, R, t, R0, tt0, level, cfg)

@@ -149,15 +149,6 @@ def _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y, lim, x0, x
     return int(first), int(last)
 
 
-@njit(cache=True, inline="always")
-def _kept(M, c2d, opac, k, x, y, lim, near):
-    """`_kept_at` of surfel k at pixel (x, y), its terms read from M (N,9) and c2d."""
-    mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
-    return _kept_at(M[k, 0], M[k, 1], M[k, 2], mw0, mw1, mw2, y * mw0 - M[k, 3],
-                    y * mw1 - M[k, 4], y * mw2 - M[k, 5], c2d[k, 0], c2d[k, 1], x, y, lim,
-                    near, opac[k])
-
-
 @njit(cache=True, parallel=True)
 def _prepass(M, c2d, opac, rect, order, cand_off, W, near, out_pix, kept):
     """Kept pairs (`_kept_at`) of each surfel (in depth order r) into its candidate slot range

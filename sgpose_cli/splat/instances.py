@@ -25,17 +25,19 @@ import torch
 from numba import njit, prange
 
 from sgpose_cli.splat.constants import ALPHA_THRESHOLD, MEDIAN_T, NEAR_N, T_THRESHOLD
-from sgpose_cli.splat.fast import _alpha, _kept, _np, depth_order
+from sgpose_cli.splat.fast import SPAN_MIN_WIDTH, _alpha, _kept_at, _np, _row_span, depth_order
 from sgpose_cli.splat.project import project
 
 
 @njit(cache=True, parallel=True)
-def _splat_instances(order, M, c2d, opac, rgb, inst, rect, W, near, nb, T, joint, rgb_out,
-                     med_out, share, own_T, own_med, own_on, kept):
+def _splat_instances(order, M, c2d, opac, rgb, inst, rect, W, near, nb, span_from, T, joint,
+                     rgb_out, med_out, share, own_T, own_med, own_on, kept):
     """Blend the surfels in centre-depth `order` pixel by pixel, thread b owning the rows
     y = b mod nb, so that each pixel meets its pairs in the order of `fast._bin`'s lists: the
     pre-pass's pair test (every candidate, so that kept (nb) counts the pairs), then the
-    scene's blend until its stop (joint), and each instance's own until its stop (own_on)."""
+    scene's blend until its stop (joint), and each instance's own until its stop (own_on).
+    Rects at least span_from px wide visit each row's `fast._row_span` only: the pixels it
+    leaves out fail the pair test, so neither the maps nor kept change."""
     for b in prange(nb):
         n_kept = 0
         for r in range(order.shape[0]):
@@ -44,18 +46,30 @@ def _splat_instances(order, M, c2d, opac, rgb, inst, rect, W, near, nb, T, joint
             if y_first > rect[k, 3]:
                 continue
             i = inst[k]
-            lim = 2.0 * np.log(opac[k] / ALPHA_THRESHOLD)
+            o = opac[k]
+            lim = 2.0 * np.log(o / ALPHA_THRESHOLD)
+            mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
+            my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
+            mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
+            cx, cy = c2d[k, 0], c2d[k, 1]
+            wide = rect[k, 2] - rect[k, 0] + 1 >= span_from
             for yi in range(y_first, rect[k, 3] + 1, nb):
-                for xi in range(rect[k, 0], rect[k, 2] + 1):
-                    x, y = float(xi), float(yi)
-                    ok, rho, z = _kept(M, c2d, opac, k, x, y, lim, near)
+                y = float(yi)
+                hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
+                xa, xb = rect[k, 0], rect[k, 2]
+                if wide:
+                    xa, xb = _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y,
+                                       lim, xa, xb)
+                for xi in range(xa, xb + 1):
+                    ok, rho, z = _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy,
+                                          float(xi), y, lim, near, o)
                     if not ok:
                         continue
                     n_kept += 1
                     pix = yi * W + xi
                     if not joint[pix] and not own_on[pix, i]:
                         continue            # this pair changes no map: skip its blending
-                    alpha = _alpha(opac[k], rho)
+                    alpha = _alpha(o, rho)
                     if joint[pix]:
                         Tp = T[pix]
                         if Tp * (1.0 - alpha) < T_THRESHOLD:
@@ -111,7 +125,8 @@ def render_instances(means: torch.Tensor, quats: torch.Tensor, scales: torch.Ten
     kept = np.zeros(nb, np.int64)
     _splat_instances(order, _np(P.M).reshape(-1, 9), _np(P.c2d), _np(P.opacity), _np(P.rgb),
                      np.ascontiguousarray(inst, dtype=np.int32), _np(P.rect), width,
-                     float(near), nb, T, joint, rgb, med, share, own_T, own_med, own_on, kept)
+                     float(near), nb, SPAN_MIN_WIDTH, T, joint, rgb, med, share, own_T, own_med,
+                     own_on, kept)
     rgb, alpha, med = rgb.astype(np.float32), (1.0 - T).astype(np.float32), med.astype(np.float32)
     return {"rgb": rgb.reshape(height, width, 3), "alpha": alpha.reshape(height, width),
             "depth": med.reshape(height, width), "share": share.reshape(height, width, n_inst),
