@@ -10,7 +10,8 @@ The camera sees the object from 0.9 m (LM-O's K) and each ROI spans 1.5x its pro
 the median ms of each size and the ratio, the forward path without its row spans (every rect
 tested pixel by pixel, `span_from` off; the maps must be identical) and the spans' gain, and the
 largest alpha and colour differences between the forward path and the baseline (the baseline
-computes in float32, the forward path in float64).
+computes in float32, the forward path in float64); then a Jacobian's 6 renders one by one
+against two at a time (`refine.render.render_rois`, the maps must be identical).
 Run: .venv/bin/python benchmarks/bench_render_forward.py [--workspace WS --obj 1] [--repeat 20]
 """
 
@@ -81,6 +82,28 @@ def main() -> None:
         da, dc = (float(np.abs(rn[k] - rb[k].double().numpy()).max()) for k in ("alpha", "rgb"))
         print(f"{size:5d} {tb * 1000:12.2f} {tn * 1000:11.2f} {tb / tn:5.2f}x {ts * 1000:12.2f} "
               f"{ts / tn:8.2f}x {da:9.1e} {dc:9.1e}")
+    jacobian_renders(means, quats, scales, opac, cols, deg, centre, scale, t, a.repeat)
+
+
+def jacobian_renders(means, quats, scales, opac, cols, deg, centre, scale, t, repeat) -> None:
+    """A Jacobian's 6 renders (poses 0.5 px of rim motion apart) one by one, each on 2 threads,
+    against two at a time on one thread each (`refine.render.render_rois`), ms per render."""
+    import cv2
+
+    from sgpose_cli.refine.render import SurfelTensors, render_roi, render_rois
+    none = np.zeros((0, 3))
+    s = SurfelTensors(means, quats, scales, opac, cols, deg, 0.0, none, none, none)
+    poses = [(cv2.Rodrigues(np.array([1e-3 * i, 0.0, 0.0]))[0], t) for i in range(6)]
+    print(f"{'px':>5} {'one by one ms':>14} {'side by side ms':>16} {'ratio':>6}  (per render)")
+    for size in SIZES[:-1]:
+        K = groi.roi_K(K_LMO, centre, scale, size)
+        seq = lambda: [render_roi(s, R, tt, K, size) for R, tt in poses]  # noqa: E731
+        par = lambda: render_rois(s, poses, K, size, workers=2)  # noqa: E731
+        a, b = seq(), par()
+        if any(not np.array_equal(x[k], y[k]) for x, y in zip(a, b) for k in x):
+            raise SystemExit("side by side changed a map")
+        t1, t2 = timeit(seq, repeat) / 6, timeit(par, repeat) / 6
+        print(f"{size:5d} {t1 * 1000:14.2f} {t2 * 1000:16.2f} {t1 / t2:5.2f}x")
 
 
 if __name__ == "__main__":
