@@ -9,6 +9,8 @@ runs went: where it is high, compare rounds, not single runs. Last, the step's c
 floating-point work of one step (torch's FlopCounterMode over the network's forward and
 backward), the rate the step reaches, and this machine's rate on a plain float32 matrix
 product (2 threads, measured just after): how far a faster step at the same work could go.
+On a CPU with native bf16 (`devices.cpu_native_bf16`) a third row trains this tree with
+`cpu_bf16` (bf16 autocast of the forward pass), its loss curve compared with the baseline's.
 
 Data: an export of the example dataset's two objects (made first), or `--dataset DIR`.
 Run: .venv/bin/python benchmarks/bench_train.py [--baseline REV] [--iterations 120]
@@ -38,6 +40,8 @@ from sgpose_cli.pose.config import pose_preset
 from sgpose_cli.pose.train import PoseTraining
 root, preset, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 cfg = replace(pose_preset(preset), iterations=n, val_every=10 ** 6, checkpoint_every=10 ** 6)
+if sys.argv[4:] == ["bf16"]:
+    cfg = replace(cfg, cpu_bf16=True)
 tr = PoseTraining(root, Path(tempfile.mkdtemp()), cfg, [1, 2])
 torch.set_num_threads(cfg.threads)
 t = time.perf_counter()
@@ -64,10 +68,11 @@ def export(ws: Path) -> Path:
     return ws / "bop" / "example"
 
 
-def run(tree: Path, dataset: Path, preset: str, n: int) -> dict:
+def run(tree: Path, dataset: Path, preset: str, n: int, bf16: bool = False) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
     ticks = cpu_ticks()
-    p = subprocess.run([sys.executable, "-c", CHILD, str(dataset), preset, str(n)],
+    p = subprocess.run([sys.executable, "-c", CHILD, str(dataset), preset, str(n),
+                        *(["bf16"] if bf16 else [])],
                        capture_output=True, text=True, env=env, cwd=tree)
     assert p.returncode == 0, p.stderr[-2000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
@@ -134,6 +139,9 @@ def main() -> None:
     ap.add_argument("--preset", default="lite")
     ap.add_argument("--dataset", type=Path, default=None)
     a = ap.parse_args()
+    sys.path.insert(0, str(REPO))
+    from sgpose_cli.devices import cpu_native_bf16
+    bf16 = cpu_native_bf16()           # the cpu_bf16 row only where the CPU has bf16 itself
     tmp = Path(tempfile.mkdtemp(prefix="bench_train_"))
     dataset = a.dataset or export(tmp / "ws")
     old = tmp / "baseline"
@@ -141,9 +149,14 @@ def main() -> None:
                     a.baseline], check=True)
     try:
         res: dict[str, list] = {"baseline": [], "this tree": []}
+        if bf16:
+            res["this tree, cpu_bf16"] = []
         for _ in range(a.repeats):
             res["baseline"].append(run(old, dataset, a.preset, a.iterations))
             res["this tree"].append(run(REPO, dataset, a.preset, a.iterations))
+            if bf16:
+                res["this tree, cpu_bf16"].append(run(REPO, dataset, a.preset, a.iterations,
+                                                      bf16=True))
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(old)])
     base = min(r["s_per_it"] for r in res["baseline"])
@@ -160,10 +173,13 @@ def main() -> None:
     steal = [100 * r["steal"] for rs in res.values() for r in rs]
     print(f"host steal (CPU time the hypervisor took) during the runs: {min(steal):.0f}-"
           f"{max(steal):.0f} %: at more than a few %, runs of the same code differ by 10-20 %")
-    la, lb = res["baseline"][0]["loss"], res["this tree"][0]["loss"]
-    diff = max(abs(x - y) / abs(x) for x, y in zip(la, lb))
-    print(f"loss curves: max relative difference {diff:.1e} over {len(la)} iterations "
-          f"(first {la[0]:.6f} / {lb[0]:.6f}, last {la[-1]:.6f} / {lb[-1]:.6f})")
+    for k in list(res)[1:]:
+        la, lb = res["baseline"][0]["loss"], res[k][0]["loss"]
+        diff = max(abs(x - y) / abs(x) for x, y in zip(la, lb))
+        print(f"loss curves, baseline / {k}: max relative difference {diff:.1e} over {len(la)} "
+              f"iterations (first {la[0]:.6f} / {lb[0]:.6f}, last {la[-1]:.6f} / {lb[-1]:.6f})")
+    if not bf16:
+        print("cpu_bf16: not measured (this CPU has no avx512_bf16 or amx_bf16)")
     sp = step_split(dataset, a.preset)
     print(f"this tree, one step: batch loading {sp['load_ms']:.0f} ms on one thread "
           f"({sp['warm_ms']:.0f} ms from cached windows), "

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+from pathlib import Path
 from typing import Iterator
 
 import torch
@@ -64,17 +65,33 @@ def describe(dev: torch.device) -> str:
     return f"{dev} ({torch.cuda.get_device_name(dev)})"
 
 
-def bf16_ok(dev: torch.device) -> bool:
+def bf16_ok(dev: torch.device, cpu_bf16: bool = False) -> bool:
     """Whether bf16 autocast is used on dev: CUDA devices that support bf16 (Ampere and
-    later); never on the CPU, where bf16 matmuls are slower on most machines."""
-    return dev.type == "cuda" and torch.cuda.is_bf16_supported()
+    later); on the CPU only when asked (`cpu_bf16`), where it changes the numbers and pays only
+    with native bf16 arithmetic (`cpu_native_bf16`)."""
+    if dev.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return dev.type == "cpu" and cpu_bf16
+
+
+def cpu_native_bf16(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Whether this CPU multiplies bf16 natively (the avx512_bf16 or amx_bf16 flag of Linux's
+    cpuinfo: AMD Zen 4, Intel Cooper Lake, Sapphire Rapids and later): elsewhere oneDNN
+    emulates bf16, slower than float32."""
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        return False
+    flags = next((ln.split(":", 1)[1].split() for ln in text.splitlines()
+                  if ln.startswith("flags")), [])
+    return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
 @contextlib.contextmanager
-def autocast(dev: torch.device) -> Iterator[None]:
+def autocast(dev: torch.device, cpu_bf16: bool = False) -> Iterator[None]:
     """bf16 autocast of the enclosed forward pass where `bf16_ok`, else nothing."""
-    if bf16_ok(dev):
-        with torch.autocast("cuda", dtype=torch.bfloat16):
+    if bf16_ok(dev, cpu_bf16):
+        with torch.autocast(dev.type, dtype=torch.bfloat16):
             yield
     else:
         yield

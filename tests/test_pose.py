@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 import torch
 
+from sgpose_cli import devices
+from sgpose_cli.errors import UsageError
 from sgpose_cli.pose.config import pose_preset
 from sgpose_cli.pose.train import PoseTraining
 
@@ -191,6 +193,41 @@ def test_train_pose_bad_inputs(run_cli, example_export, tmp_path):
     res = run_cli("-w", ws, "eval", "--dataset", ds, "--model", tmp_path / "nope",
                   "--oracle-boxes")
     assert res.code == 3 and "model.pt" in res.err
+
+
+def test_cpu_native_bf16_reads_the_cpuinfo_flags(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16 sha_ni\n")
+    assert devices.cpu_native_bf16(str(info))
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 fma avx512f\n")
+    assert not devices.cpu_native_bf16(str(info))
+    assert not devices.cpu_native_bf16(str(tmp_path / "absent"))
+
+
+def test_cpu_bf16_trains_in_bf16_and_is_refused_without_native_bf16(run_cli, example_export,
+                                                                    tmp_path, monkeypatch):
+    root = example_export / "bop/example"
+    monkeypatch.setattr(devices, "cpu_native_bf16", lambda *a: False)
+    with pytest.raises(UsageError, match="cpu_bf16"):
+        PoseTraining(root, tmp_path / "x", _cfg(iterations=2, cpu_bf16=True), [1, 2])
+    monkeypatch.setenv("SGPOSE_TRAIN_POSE_CPU_BF16", "true")
+    res = run_cli("-w", tmp_path / "ws", "train-pose", "--dataset", root, "--preset", "tiny")
+    assert res.code == 2 and "cpu_bf16" in res.err and "Traceback" not in res.err
+    monkeypatch.delenv("SGPOSE_TRAIN_POSE_CPU_BF16")
+    # bf16 where it is allowed (emulated on a CPU without it: slow, the same numbers)
+    monkeypatch.setattr(devices, "cpu_native_bf16", lambda *a: True)
+    runs = {}
+    for bf in (False, True):
+        tr = PoseTraining(root, tmp_path / f"bf{bf}", _cfg(iterations=3, cpu_bf16=bf), [1, 2])
+        tr.train()
+        runs[bf] = [r["loss"] for r in tr.log]
+        with devices.autocast(tr.dev, bf):
+            y = tr.net.backbone.stem[0](torch.rand(1, 3, 16, 16))
+        assert y.dtype == (torch.bfloat16 if bf else torch.float32)
+    assert np.isfinite(runs[True]).all()
+    # the same initialisation and batches: near the float32 losses, yet not equal to them
+    assert runs[True] != runs[False]
+    np.testing.assert_allclose(runs[True][0], runs[False][0], rtol=0.05)
 
 
 def test_cached_windows_give_the_same_batches_within_their_budget(example_export, tmp_path):

@@ -71,6 +71,12 @@ class PoseConfig:
     """torch threads."""
     device: str = ""
     """auto, cpu, cuda or cuda:N (empty: $SGPOSE_DEVICE, else auto); bf16 autocast on CUDA."""
+    cpu_bf16: bool = False
+    """bf16 autocast of the training forward passes on the CPU too (convolutions and products
+    in bf16, the losses and the optimiser in float32), for CPUs with native bf16 arithmetic
+    (`devices.cpu_native_bf16`; exit 2 on others, where oneDNN emulates it). It changes the
+    numbers, so it is off by default and hashed with the run's parameters. On an AMD EPYC
+    with avx512_bf16 (2 cores, lite) a step took 147-160 against 172-188 ms in float32."""
     loader_workers: int = 2
     """Processes that load batches ahead (0: one loader thread; -1: the cores less one). On
     the CPU they run at the lowest priority (nice 19), so they fill the cycles the training

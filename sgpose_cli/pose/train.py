@@ -2,8 +2,8 @@
 schedule, one class-aware model for the chosen objects, every iteration's samples drawn from
 (seed, iteration) so a checkpoint resumes exactly; a validation curve on held-back synthetic
 instances (ADD-0.1d against the reconstruction's points, Patch-PnP poses). On the CPU or a
-CUDA device (bf16 autocast of the forward pass there), in one process or data-parallel under
-torchrun (`pose.distributed`)."""
+CUDA device (bf16 autocast of the forward pass there, and on the CPU with `cpu_bf16`), in one
+process or data-parallel under torchrun (`pose.distributed`)."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import torch
 
 from sgpose_cli import devices, torch_files
 from sgpose_cli.bop import io
-from sgpose_cli.errors import InvalidInputError
+from sgpose_cli.errors import InvalidInputError, UsageError
 from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose import distributed
 from sgpose_cli.pose.config import PoseConfig
@@ -84,6 +84,10 @@ class PoseTraining:
                  device: torch.device | str = "cpu", resume: bool = True):
         self.root, self.out, self.cfg, self.classes = Path(root), Path(out_dir), cfg, classes
         self.dev = distributed.rank_device(torch.device(device))
+        if cfg.cpu_bf16 and self.dev.type == "cpu" and not devices.cpu_native_bf16():
+            raise UsageError("cpu_bf16 = true: this CPU has no native bf16 arithmetic "
+                             "(no avx512_bf16 or amx_bf16 flag), where bf16 runs slower than "
+                             "float32; set it false")
         distributed.init(self.dev, cfg.batch)
         torch.set_num_threads(cfg.threads)
         cv2.setNumThreads(1)    # the loader thread's cv2 calls: no pool beside torch's threads
@@ -197,7 +201,7 @@ class PoseTraining:
         for g in self.opt.param_groups:
             g["lr"] = self.cfg.lr * lr_factor(it - 1, self.cfg)
         self.net.train()
-        with devices.autocast(self.dev):
+        with devices.autocast(self.dev, self.cfg.cpu_bf16):
             out = self.train_net(batch.roi.contiguous(memory_format=torch.channels_last),
                                  batch.coord2d, batch.cls)
         out = {k: v.float() for k, v in out.items()}
@@ -225,7 +229,7 @@ class PoseTraining:
         hits, errs = [], []
         for i0 in range(0, len(idx), 16):
             batch = self.ds_val.batch(idx[i0:i0 + 16], None)
-            with devices.autocast(self.dev):
+            with devices.autocast(self.dev, self.cfg.cpu_bf16):
                 out = self.net(batch.roi.to(self.dev), batch.coord2d.to(self.dev),
                                batch.cls.to(self.dev))
             R, t = predicted_pose({k: v.float().cpu() for k, v in out.items()}, batch)
