@@ -18,7 +18,7 @@ from sgpose_cli.refine.icp import refine_icp
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.geometry.roi import block_mean, window_K
 from sgpose_cli.refine.render import SurfelTensors, render_coverage, render_roi, render_rois
-from sgpose_cli.refine.rgb import (Observation, _Level, apply, level_start, params_of,
+from sgpose_cli.refine.rgb import (Observation, _Level, apply, level_start, params_of, refine_rgb,
                                    roi_frame)
 from sgpose_cli.splat.object_gaussian import load_object
 from sgpose_cli.splat.rasterize import render_full
@@ -214,6 +214,89 @@ def test_icp_recovers_a_perturbation_on_synthetic_depth(recon_ws, example_root):
     deg, mm = _err(out.R, out.t, R, t)
     assert deg < 3.0 and mm < 3.0, (deg, mm)         # from 8 deg / 20 mm
     assert out.cost < 0.003                               # RMS point-to-plane, m
+
+
+def test_point_to_plane_step_turns_about_the_points_not_the_camera():
+    """One step on exact correspondences: a 6 deg turn of a box 1 m away about its own centre
+    is undone to a fraction of a millimetre; the same linearised step taken about the camera
+    origin leaves millimetres (the turn's second-order motion at a metre's lever)."""
+    from sgpose_cli.refine.icp import point_to_plane_step
+    g = np.random.default_rng(0)
+    half = np.array([0.03, 0.02, 0.015])
+    face = g.integers(0, 6, 600)
+    u = g.uniform(-1, 1, (600, 3)) * half
+    ax, sign = face % 3, np.where(face < 3, 1.0, -1.0)
+    u[np.arange(600), ax] = sign * half[ax]
+    n0 = np.zeros((600, 3))
+    n0[np.arange(600), ax] = sign
+    c = np.array([0.05, -0.02, 1.0])
+    Rt = axis_angle_matrix(np.radians(6.0), np.array([0.3, -0.8, 0.5]) / np.linalg.norm(
+        [0.3, -0.8, 0.5]))
+    x, n = u + c, n0                                  # the model's points and normals
+    p = u @ Rt.T + c                                  # where the image puts them
+    dR, dt, _ = point_to_plane_step(x, n, p)
+    err = np.linalg.norm(x @ dR.T + dt - p, axis=1).max()
+    assert err < 5e-4, err                            # m
+    # the same linear system about the camera origin
+    A = np.concatenate([np.cross(x, n), n], 1)
+    sol, *_ = np.linalg.lstsq(A, ((p - x) * n).sum(1), rcond=None)
+    import cv2
+    dR0, _ = cv2.Rodrigues(sol[:3])
+    err0 = np.linalg.norm(x @ dR0.T + sol[3:] - p, axis=1).max()
+    assert err0 > 4 * err and err0 > 2e-3, (err0, err)
+
+
+def test_icp_without_masks_follows_the_pose_silhouette(recon_ws, example_root, monkeypatch):
+    """Without masks ICP reads the depth inside the current pose's silhouette, not the
+    start's: with a wall 1 cm behind the object, the start's silhouette (8 deg / 20 mm off)
+    holds wall points that the start pose's points would be fitted to."""
+    from sgpose_cli.refine import icp
+    s, obs, R, t = _scene(recon_ws, example_root, 3)
+    d = obs.depth
+    wall = np.where(d > 0, d, d[d > 0].max() + 0.01).astype(np.float32)
+    Rp, tp = _perturb(R, t, 8.0, 20.0, 2)
+    seen = []
+    real = icp.depth_mask
+    monkeypatch.setattr(icp, "depth_mask", lambda s_, o_, R_, t_, c_: seen.append(t_.copy())
+                        or real(s_, o_, R_, t_, c_))
+    out = refine_icp(s, Observation(obs.image, obs.K, None, None, wall), Rp, tp, RefineConfig())
+    deg, mm = _err(out.R, out.t, R, t)
+    assert len(seen) == RefineConfig().icp_iterations and np.ptp(np.array(seen), 0).max() > 0.01
+    assert deg < 1.0 and mm < 1.5, (deg, mm)             # 2.9 deg / 2.5 mm from the start's
+
+
+def test_icp_gate_narrows_from_a_wide_start_and_reaches_a_far_start(recon_ws, example_root):
+    """The gate opens at icp_start_dist_mm and narrows to icp_max_dist_mm by half-way: from 20
+    deg / 30 mm ICP alone lands within a degree (4.6 deg / 2.3 mm with the 20 mm gate
+    throughout and turns about the camera origin)."""
+    from sgpose_cli.refine.icp import icp_gate_mm
+    cfg = RefineConfig()
+    gates = [icp_gate_mm(k, cfg) for k in range(cfg.icp_iterations)]
+    assert gates[0] == cfg.icp_start_dist_mm and min(gates) == cfg.icp_max_dist_mm
+    assert np.all(np.diff(gates) <= 0) and gates[cfg.icp_iterations // 2] == cfg.icp_max_dist_mm
+    assert icp_gate_mm(0, RefineConfig(icp_start_dist_mm=5.0)) == cfg.icp_max_dist_mm
+    s, obs, R, t = _scene(recon_ws, example_root, 3)
+    Rp, tp = _perturb(R, t, 20.0, 30.0, 5)
+    out = refine_icp(s, obs, Rp, tp, cfg)
+    deg, mm = _err(out.R, out.t, R, t)
+    assert deg < 1.0 and mm < 1.0, (deg, mm)
+
+
+def test_rgbd_with_masks_keeps_the_start_beside_a_runaway_icp(recon_ws, example_root,
+                                                             monkeypatch):
+    """ICP can fit the surface at a wrong pose: with masks the start stays a hypothesis of the
+    render-and-compare, whose silhouette tells the two apart."""
+    from sgpose_cli.refine import pose as rpose
+    from sgpose_cli.refine.rgb import Refined
+    s, obs, R, t = _scene(recon_ws, example_root, 4)
+    Rp, tp = _perturb(R, t, 8.0, 20.0, 2)
+    Rbad, tbad = _perturb(R, t, 40.0, 60.0, 9)
+    monkeypatch.setattr(rpose, "refine_icp", lambda *a: Refined(Rbad, tbad, 1e-3))
+    out = refine_pose(s, obs, [(Rp, tp)], RefineConfig(), use_depth=True)
+    deg, mm = _err(out.R, out.t, R, t)
+    assert deg < 5.0 and mm < 5.0, (deg, mm)               # from the start's 8 deg / 20 mm
+    alone = refine_rgb(s, obs, [(Rbad, tbad)], RefineConfig())   # ICP's pose as the only one
+    assert _err(alone.R, alone.t, R, t)[0] > 20.0
 
 
 def _perturbed_csv(example_root, path, deg=6.0, mm=10.0, scale=1.0, n=6):

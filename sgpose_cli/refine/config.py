@@ -94,7 +94,12 @@ class RefineConfig:
     icp_trim: float = 0.8
     """Share of the closest correspondences ICP keeps."""
     icp_max_dist_mm: float = 20.0
-    """Correspondences farther than this are dropped (mm)."""
+    """Correspondences farther than this are dropped (mm), from the second half of the ICP
+    iterations on."""
+    icp_start_dist_mm: float = 60.0
+    """The first ICP iteration's correspondence gate (mm), narrowed linearly to
+    `icp_max_dist_mm` over the first half (`icp.icp_gate_mm`): on the export's synthetic cat
+    with GT masks from 20 deg / 60 mm, ICP alone 0.38 > 0.65 correct (0.77 at 40 iterations)."""
     threads: int = 2
     """torch threads, and on CPU the renders made side by side (a Jacobian's, the hypotheses'
     first levels), each then on one thread; 1 renders one at a time on numba's threads."""
@@ -129,5 +134,6 @@ class RefineConfig:
                  ("icp_iterations", self.icp_iterations >= 0, ">= 0"),
                  ("icp_trim", 0 < self.icp_trim <= 1, "in (0, 1]"),
                  ("icp_max_dist_mm", self.icp_max_dist_mm > 0, "> 0"),
+                 ("icp_start_dist_mm", self.icp_start_dist_mm > 0, "> 0"),
                  ("threads", self.threads >= 1, "at least 1")]
         return rule_problems(self, rules)

@@ -1,6 +1,7 @@
 """RGB-D refinement: GDRNPP's median-depth translation step, then trimmed point-to-plane ICP of
-the masked depth points against the object Gaussian's opaque surfel centres and normals
-(nearest neighbours from scipy's cKDTree, built once per object in the model frame)."""
+the masked depth points (without masks, those inside the current pose's silhouette) against
+the object Gaussian's opaque surfel centres and normals (nearest neighbours from scipy's
+cKDTree, built once per object in the model frame)."""
 
 from __future__ import annotations
 
@@ -51,11 +52,36 @@ def median_depth_step(s: SurfelTensors, obs: Observation, R: np.ndarray, t: np.n
     return t * (t[2] + dz) / t[2]
 
 
+def icp_gate_mm(k: int, cfg: RefineConfig) -> float:
+    """The correspondence gate (mm) of ICP iteration k: `icp_start_dist_mm`, narrowed linearly
+    to `icp_max_dist_mm` over the first half of the iterations. A start 60 mm off has few true
+    correspondences within 20 mm; a wide gate throughout lets background in."""
+    half = max(cfg.icp_iterations / 2.0, 1.0)
+    wide = max(cfg.icp_start_dist_mm, cfg.icp_max_dist_mm)
+    return max(cfg.icp_max_dist_mm, wide + (cfg.icp_max_dist_mm - wide) * k / half)
+
+
+def point_to_plane_step(x: np.ndarray, n: np.ndarray, p: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, float]:
+    """(dR, dt, size): the least-squares motion x -> dR x + dt (camera frame, m) that brings
+    the points x (N,3) onto the planes through p (N,3) with normals n (N,3), linearised in the
+    angle of a turn about the points' centroid c; size: the largest of its angle (rad) and
+    shift (m). About c, not the camera origin a metre away: there a turn of a few degrees
+    carries the object by millimetres that the linearised step does not model (on the
+    export's synthetic cat from 10 deg / 30 mm with GT masks, ICP alone 0.87 > 0.97 correct)."""
+    c = x.mean(0)
+    A = np.concatenate([np.cross(x - c, n), n], 1)
+    b = ((p - x) * n).sum(1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    dR, _ = cv2.Rodrigues(sol[:3])
+    return dR, c - dR @ c + sol[3:], float(np.abs(sol).max())
+
+
 def refine_icp(s: SurfelTensors, obs: Observation, R: np.ndarray, t: np.ndarray,
                cfg: RefineConfig) -> Refined:
-    """R, t (m) moved onto the depth of the masked pixels: the median-depth step, then
-    `icp_iterations` of trimmed point-to-plane ICP (rotation about the camera origin, small-
-    angle linearisation, least squares); cost: the kept correspondences' RMS distance (m)."""
+    """R, t (m) moved onto the depth of the masked pixels (without masks: of the current pose's
+    silhouette): the median-depth step, then `icp_iterations` of trimmed point-to-plane ICP
+    (`point_to_plane_step`); cost: the kept correspondences' RMS distance (m)."""
     t0 = time.perf_counter()
     mask = depth_mask(s, obs, R, t, cfg)
     P = observed_points(obs, mask)
@@ -63,10 +89,19 @@ def refine_icp(s: SurfelTensors, obs: Observation, R: np.ndarray, t: np.ndarray,
         return Refined(R, t, float("nan"), 0, time.perf_counter() - t0)
     t = median_depth_step(s, obs, R, t, mask, cfg)
     tree, cost = s.tree, float("nan")
-    for _ in range(cfg.icp_iterations):
+    follow = obs.visib is None and obs.full is None
+    for k in range(cfg.icp_iterations):
+        if follow and k > 0:
+            # without masks the points are those inside the current pose's silhouette (one
+            # render an iteration): the start's, off by the start's error, holds background
+            # and misses object (the export's synthetic cat from 10 deg / 30 mm, ICP alone:
+            # 0.77 > 0.87 correct)
+            P = observed_points(obs, depth_mask(s, obs, R, t, cfg))
+            if len(P) < 10:
+                break
         q = (P - t) @ R                               # observed points in the model frame
         d, idx = tree.query(q)
-        keep = d < cfg.icp_max_dist_mm / 1000.0
+        keep = d < icp_gate_mm(k, cfg) / 1000.0
         if keep.sum() < 10:
             break
         lim = np.quantile(d[keep], cfg.icp_trim)
@@ -74,12 +109,9 @@ def refine_icp(s: SurfelTensors, obs: Observation, R: np.ndarray, t: np.ndarray,
         x = s.opaque[idx[keep]] @ R.T + t             # camera frame
         n = s.normals[idx[keep]] @ R.T
         p = P[keep]
-        A = np.concatenate([np.cross(x, n), n], 1)
-        b = ((p - x) * n).sum(1)
-        sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-        dR, _ = cv2.Rodrigues(sol[:3])
-        R, t = dR @ R, dR @ t + sol[3:]
-        cost = float(np.sqrt(np.mean(b ** 2)))
-        if np.abs(sol).max() < 1e-6:
+        dR, dt, size = point_to_plane_step(x, n, p)
+        R, t = dR @ R, dR @ t + dt
+        cost = float(np.sqrt(np.mean(((p - x) * n).sum(1) ** 2)))
+        if size < 1e-6:
             break
     return Refined(R, t, cost, 1, time.perf_counter() - t0)

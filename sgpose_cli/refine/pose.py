@@ -23,8 +23,13 @@ def refine_pose(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.nd
     if not use_depth:
         obs = replace(obs, depth=None)
     elif obs.depth is not None:
-        hypotheses = [(r.R, r.t) for r in (refine_icp(s, obs, R, t, cfg) for R, t in hypotheses)
-                      if np.isfinite(r.cost)] or hypotheses
+        icp = [(r.R, r.t) for r in (refine_icp(s, obs, R, t, cfg) for R, t in hypotheses)
+               if np.isfinite(r.cost)]
+        # with a mask the starts stay hypotheses beside ICP's poses: ICP can run off to a wrong
+        # fit of the surface, which the silhouette then tells apart; without one the starts'
+        # cost is no guide (a pose off the object sees background)
+        masked = obs.visib is not None or obs.full is not None
+        hypotheses = icp + list(hypotheses) if masked else icp or hypotheses
     out = refine_rgb(s, obs, hypotheses, cfg)
     out.seconds = time.perf_counter() - t0
     return out
