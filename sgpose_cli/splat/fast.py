@@ -149,6 +149,25 @@ def _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y, lim, x0, x
     return int(first), int(last)
 
 
+@njit(cache=True, inline="always")
+def _surfel_terms(M, c2d, opac, k):
+    """(lim, m_x(3), m_y(3), m_w(3), cx, cy) of surfel k: the constant terms of its pair test
+    (`_kept_at`), read once before its rect's rows (the output arrays may alias M for all the
+    compiler knows, so it would load them again at every pixel)."""
+    return (2.0 * np.log(opac[k] / ALPHA_THRESHOLD), M[k, 0], M[k, 1], M[k, 2], M[k, 3],
+            M[k, 4], M[k, 5], M[k, 6], M[k, 7], M[k, 8], c2d[k, 0], c2d[k, 1])
+
+
+@njit(cache=True, inline="always")
+def _row_cols(mx0, mx1, mx2, my0, my1, my2, mw0, mw1, mw2, cx, cy, y, lim, x0, x1, wide):
+    """(hv(3), xa, xb): row y's terms of the pair test and the columns of x0..x1 to test in
+    it: its span (`_row_span`) for a wide rect, else all of them."""
+    hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
+    if wide:
+        x0, x1 = _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y, lim, x0, x1)
+    return hv0, hv1, hv2, x0, x1
+
+
 @njit(cache=True, parallel=True)
 def _prepass(M, c2d, opac, rect, order, cand_off, W, near, out_pix, kept):
     """Kept pairs (`_kept_at`) of each surfel (in depth order r) into its candidate slot range
@@ -157,19 +176,13 @@ def _prepass(M, c2d, opac, rect, order, cand_off, W, near, out_pix, kept):
         k = order[r]
         base = cand_off[r]
         cnt = 0
-        lim = 2.0 * np.log(opac[k] / ALPHA_THRESHOLD)
-        mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
-        my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
-        mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
-        cx, cy, o = c2d[k, 0], c2d[k, 1], opac[k]
+        lim, mx0, mx1, mx2, my0, my1, my2, mw0, mw1, mw2, cx, cy = _surfel_terms(M, c2d, opac, k)
+        o = opac[k]
         wide = rect[k, 2] - rect[k, 0] + 1 >= SPAN_MIN_WIDTH
         for yi in range(rect[k, 1], rect[k, 3] + 1):
             y = float(yi)
-            hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
-            xa, xb = rect[k, 0], rect[k, 2]
-            if wide:
-                xa, xb = _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y, lim,
-                                   xa, xb)
+            hv0, hv1, hv2, xa, xb = _row_cols(mx0, mx1, mx2, my0, my1, my2, mw0, mw1, mw2, cx,
+                                              cy, y, lim, rect[k, 0], rect[k, 2], wide)
             for xi in range(xa, xb + 1):
                 if _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, float(xi), y,
                             lim, near, o)[0]:

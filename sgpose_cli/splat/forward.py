@@ -31,7 +31,8 @@ from numba import njit, prange
 
 from sgpose_cli.splat.constants import (ALPHA_THRESHOLD, FILTER_SIZE, MEDIAN_T, NEAR_N,
                                         SIGMA_CUTOFF, T_THRESHOLD)
-from sgpose_cli.splat.fast import SPAN_MIN_WIDTH, _alpha, _kept_at, _row_span, depth_order
+from sgpose_cli.splat.fast import (SPAN_MIN_WIDTH, _alpha, _kept_at, _row_cols,
+                                   _surfel_terms, depth_order)
 from sgpose_cli.splat.project import cutoff_sigmas, quat_to_rotmat
 from sgpose_cli.splat.sh import C0, C1, C2, C3
 
@@ -195,23 +196,15 @@ def _splat(order, M, c2d, opac, rgb, rect, W, near, nb, span_from, T, out):
             y_first = rect[k, 1] + (b - rect[k, 1]) % nb
             if y_first > rect[k, 3]:
                 continue
-            # the surfel's terms read once (the output arrays may alias M for all the compiler
-            # knows, so it would load them again at every pixel)
             o = opac[k]
-            lim = 2.0 * np.log(o / ALPHA_THRESHOLD)
-            mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
-            my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
-            mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
-            cx, cy = c2d[k, 0], c2d[k, 1]
+            lim, mx0, mx1, mx2, my0, my1, my2, mw0, mw1, mw2, cx, cy = _surfel_terms(M, c2d,
+                                                                                     opac, k)
             c0, c1, c2 = rgb[k, 0], rgb[k, 1], rgb[k, 2]
             wide = rect[k, 2] - rect[k, 0] + 1 >= span_from
             for yi in range(y_first, rect[k, 3] + 1, nb):
                 y = float(yi)
-                hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
-                xa, xb = rect[k, 0], rect[k, 2]
-                if wide:
-                    xa, xb = _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y,
-                                       lim, xa, xb)
+                hv0, hv1, hv2, xa, xb = _row_cols(mx0, mx1, mx2, my0, my1, my2, mw0, mw1, mw2,
+                                                  cx, cy, y, lim, rect[k, 0], rect[k, 2], wide)
                 for xi in range(xa, xb + 1):
                     pix = yi * W + xi
                     Tp = T[pix]

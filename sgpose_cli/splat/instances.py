@@ -24,8 +24,9 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-from sgpose_cli.splat.constants import ALPHA_THRESHOLD, MEDIAN_T, NEAR_N, T_THRESHOLD
-from sgpose_cli.splat.fast import SPAN_MIN_WIDTH, _alpha, _kept_at, _np, _row_span, depth_order
+from sgpose_cli.splat.constants import MEDIAN_T, NEAR_N, T_THRESHOLD
+from sgpose_cli.splat.fast import (SPAN_MIN_WIDTH, _alpha, _kept_at, _np, _row_cols,
+                                   _surfel_terms, depth_order)
 from sgpose_cli.splat.project import project
 
 
@@ -47,19 +48,13 @@ def _splat_instances(order, M, c2d, opac, rgb, inst, rect, W, near, nb, span_fro
                 continue
             i = inst[k]
             o = opac[k]
-            lim = 2.0 * np.log(o / ALPHA_THRESHOLD)
-            mx0, mx1, mx2 = M[k, 0], M[k, 1], M[k, 2]
-            my0, my1, my2 = M[k, 3], M[k, 4], M[k, 5]
-            mw0, mw1, mw2 = M[k, 6], M[k, 7], M[k, 8]
-            cx, cy = c2d[k, 0], c2d[k, 1]
+            lim, mx0, mx1, mx2, my0, my1, my2, mw0, mw1, mw2, cx, cy = _surfel_terms(M, c2d,
+                                                                                     opac, k)
             wide = rect[k, 2] - rect[k, 0] + 1 >= span_from
             for yi in range(y_first, rect[k, 3] + 1, nb):
                 y = float(yi)
-                hv0, hv1, hv2 = y * mw0 - my0, y * mw1 - my1, y * mw2 - my2
-                xa, xb = rect[k, 0], rect[k, 2]
-                if wide:
-                    xa, xb = _row_span(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy, y,
-                                       lim, xa, xb)
+                hv0, hv1, hv2, xa, xb = _row_cols(mx0, mx1, mx2, my0, my1, my2, mw0, mw1, mw2,
+                                                  cx, cy, y, lim, rect[k, 0], rect[k, 2], wide)
                 for xi in range(xa, xb + 1):
                     ok, rho, z = _kept_at(mx0, mx1, mx2, mw0, mw1, mw2, hv0, hv1, hv2, cx, cy,
                                           float(xi), y, lim, near, o)
