@@ -139,7 +139,6 @@ def main() -> None:
     ap.add_argument("--preset", default="lite")
     ap.add_argument("--dataset", type=Path, default=None)
     a = ap.parse_args()
-    sys.path.insert(0, str(REPO))
     from sgpose_cli.devices import cpu_native_bf16
     bf16 = cpu_native_bf16()           # the cpu_bf16 row only where the CPU has bf16 itself
     tmp = Path(tempfile.mkdtemp(prefix="bench_train_"))
