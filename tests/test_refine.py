@@ -13,13 +13,14 @@ import torch
 from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
+from sgpose_cli.refine import region
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.icp import refine_icp
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.geometry.roi import block_mean, window_K
 from sgpose_cli.refine.render import SurfelTensors, render_coverage, render_roi, render_rois
-from sgpose_cli.refine.rgb import (Observation, _Level, apply, level_start, params_of, refine_rgb,
-                                   roi_frame)
+from sgpose_cli.refine.rgb import (Observation, _Level, apply, crops, level_start, params_of,
+                                   refine_rgb, roi_frame)
 from sgpose_cli.splat.object_gaussian import load_object
 from sgpose_cli.splat.rasterize import render_full
 
@@ -194,8 +195,8 @@ def test_a_narrow_turn_prior_keeps_the_rotation_and_recovers_the_shift(recon_ws,
 
 
 def test_an_exact_pose_stays_with_and_without_masks(recon_ws, example_root):
-    """With masks it stays to 0.5 deg / 1 mm; without any, the photometric term alone leaves
-    the depth weakly held (docs/refine.md): it stays well inside ADD 0.1 d (12.6 mm here)."""
+    """With masks it stays to 0.5 deg / 1 mm; without any (the colour posterior in the
+    mask's place, the depth held) it stays well inside ADD 0.1 d (12.6 mm here)."""
     s, obs, R, t = _scene(recon_ws, example_root, 2)
     out = refine_pose(s, obs, [(R, t)], RefineConfig())
     deg, mm = _err(out.R, out.t, R, t)
@@ -428,3 +429,42 @@ def test_rgbd_keeps_the_measured_depth_where_a_dilated_mask_would_pull_it(recon_
     deg, mm = _err(rgbd.R, rgbd.t, R, t)
     assert t[2] - rgb.t[2] > 0.01, (t[2], rgb.t[2])       # the wide mask pulls RGB nearer
     assert deg < 1.0 and mm < 2.0 and mm < mm_rgb / 2, (deg, mm, mm_rgb)
+
+
+def test_colour_posterior_is_half_where_a_colour_is_as_common_and_the_ring_skips_the_roi():
+    rng = np.random.default_rng(0)
+    red, blue, grey = [0.9, 0.1, 0.1], [0.1, 0.1, 0.9], [0.5, 0.5, 0.5]
+    fg = region.histogram(np.array([red] * 30 + [grey] * 10), np.ones(40), 8)
+    bg = region.histogram(np.array([blue] * 30 + [grey] * 10), np.ones(40), 8)
+    assert fg.sum() == pytest.approx(1.0) and bg.sum() == pytest.approx(1.0)
+    p = region.posterior(np.array([[red, blue, grey, [0.1, 0.9, 0.1]]]), fg, bg, 8)[0]
+    assert p[0] > 0.99 and p[1] < 0.01                    # only on the object / only around it
+    assert p[2] == pytest.approx(0.5) and p[3] == pytest.approx(0.5)   # as common / unseen
+    img = rng.random((60, 80, 3)).astype(np.float32)
+    img[20:40, 30:50] = 2.0                               # the ROI square, out of [0, 1]
+    cols, w = region.background_ring(img, np.array([40.0, 30.0]), 20.0, 2.0, 40)
+    assert w.sum() > 0 and np.all(cols[w > 0] <= 1.0)    # nothing of the ROI square
+    cols, w = region.background_ring(img, np.array([5.0, 5.0]), 20.0, 2.0, 40)
+    assert np.all(w[np.all(cols == 0, axis=1)] == 0)      # outside the image weighs nothing
+
+
+def test_without_masks_the_colour_posterior_finds_the_object_and_recovers_its_shift(
+        recon_ws, example_root):
+    """The posterior separates the rendered object from the example image's background, and
+    with it a 10 mm lateral shift is recovered without any mask, the depth held; the
+    photometric term alone (colour_bins 0) leaves 5-7 mm of it on images 0-3."""
+    s, obs, R, t = _scene(recon_ws, example_root, 2)
+    bare = Observation(obs.image, obs.K)
+    lv = _Level(s, bare, R, t, R, t, len(RefineConfig().levels) - 1, RefineConfig())
+    full = crops(obs, lv.fr)["full"]                      # the true mask in the same ROI
+    post = lv.cr["posterior"]
+    # 0.95 / 0.22 here: the example's procedural background shares some of the mug's colours
+    assert post[full > 0.5].mean() > 0.9 and post[full < 0.5].mean() < 0.3
+    tp = t + np.array([0.008, -0.006, 0.0])
+    out = refine_pose(s, bare, [(R, tp)], RefineConfig())
+    deg, mm = _err(out.R, out.t, R, t)
+    assert out.t[2] == pytest.approx(tp[2], abs=1e-12)
+    # 0.7 mm, 1.2 deg (the colour silhouette turns the exact rotation a little)
+    assert deg < 2.0 and mm < 1.5, (deg, mm)
+    old = refine_pose(s, bare, [(R, tp)], RefineConfig(colour_bins=0))
+    assert _err(old.R, old.t, R, t)[1] > 4.0                # 6.8 mm

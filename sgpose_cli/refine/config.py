@@ -83,8 +83,36 @@ class RefineConfig:
     depth_robust_mm: float = 10.0
     """Scale of the Cauchy weights of the depth residuals (mm): occluders and sensor holes."""
     nomask_prior_px: float = 2.0
-    """The prior's width without any mask, where depth is also held: the photometric term
-    alone pulls real images' poses away (the render's colours are not the image's)."""
+    """The prior's width without any mask and without the colour term (`colour_bins` 0),
+    where depth is also held: the photometric term alone pulls real images' poses away (the
+    render's colours are not the image's)."""
+    colour_bins: int = 16
+    """Without masks, the bins per RGB channel of the colour histograms whose posterior
+    P(object | colour) stands in for the full mask (`region.py`, PWP3D's and RBOT's region
+    term); 0: no region term (the photometric term alone, the depth held). On LM-O without
+    masks, 20 real instances each of ape, cat and driller, from 10 deg / 30 mm: 0.00 > 0.45
+    back within ADD(S)-0.1d, 1.00 > 0.98 of exact poses kept (docs/refine.md)."""
+    colour_weight: float = 1.0
+    """Weight of the rendered alpha against the colour posterior (no masks)."""
+    colour_ring: float = 2.0
+    """The background colours come from the ring between the ROI square and one this many
+    times as wide."""
+    colour_prior_px: float = 4.0
+    """The prior's width (as `prior_px`) with the colour posterior, on the shift (on the cat,
+    3 px brought back 0.35 from 10 deg / 30 mm, 4 px 0.50)."""
+    colour_turn_prior_px: float = 1.0
+    """The same for the three rotation parameters: a roundish object's colour silhouette
+    barely constrains its turn, and the posterior's noise turns an exact pose (at 4 px by
+    6.5 deg in the median on LM-O, at 2 px by 3.2, at 1 px by 1.1, with the same recoveries)."""
+    colour_occluded_weight: float = 0.5
+    """Weight of the colour residual where the render shows the object and the posterior
+    does not: an occluder may hide it there (as `occluded_weight` for a visible mask). On
+    LM-O without masks, 20 instances each of ape, cat, driller: 1.0 kept 0.95 of exact poses
+    and brought back 0.40 from 10 deg / 30 mm, 0.5 0.98 and 0.45, 0.3 0.98 and 0.42."""
+    colour_depth: bool = False
+    """Also fit the depth to the colour posterior; false holds it, as without masks: the
+    posterior's rim lies a pixel or two inside the object's, and fitted to it the depth ran
+    off (0.33 of exact LM-O poses kept)."""
     damping: float = 1e-3
     """Initial Levenberg-Marquardt damping (times the diagonal of J^T J)."""
     min_step_px: float = 0.05
@@ -129,6 +157,12 @@ class RefineConfig:
                  ("depth_weight", self.depth_weight >= 0, ">= 0"),
                  ("depth_robust_mm", self.depth_robust_mm > 0, "> 0"),
                  ("nomask_prior_px", self.nomask_prior_px > 0, "> 0"),
+                 ("colour_bins", 0 <= self.colour_bins <= 64, "in [0, 64]"),
+                 ("colour_weight", self.colour_weight >= 0, ">= 0"),
+                 ("colour_ring", self.colour_ring > 1, "> 1"),
+                 ("colour_prior_px", self.colour_prior_px > 0, "> 0"),
+                 ("colour_occluded_weight", self.colour_occluded_weight >= 0, ">= 0"),
+                 ("colour_turn_prior_px", self.colour_turn_prior_px > 0, "> 0"),
                  ("damping", self.damping > 0, "> 0"), ("min_step_px", self.min_step_px >= 0,
                                                           ">= 0"),
                  ("icp_iterations", self.icp_iterations >= 0, ">= 0"),

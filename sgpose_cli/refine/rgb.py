@@ -17,6 +17,9 @@ conditioned as the in-plane terms):
 - silhouette: rendered alpha - the full-mask probability (GS-Pose's silhouette term: what fixes
   depth); with a visible mask only, alpha - visible, down-weighted where the render may be
   hidden (`occluded_weight`);
+- without any mask, the rendered alpha - the colour posterior P(object | colour) of the crop
+  (`region.py`: PWP3D's region term, histograms of the render's colours and of a ring of the
+  image around the ROI), the depth held and the rotation's prior narrow (`colour_*`);
 - photometric: the premultiplied render - the image inside the visible mask; without any mask,
   the render composited over the image - the image, so the background cancels;
 - depth, where the observation has it (RGB-D): the rendered median depth - the observed one
@@ -24,8 +27,9 @@ conditioned as the in-plane terms):
   alpha and expressed in ROI px of the silhouette motion that the same depth error gives
   (r / z per metre), so that a measured depth outweighs a silhouette biased by a pixel;
 - Cauchy weights on the photometric and depth residuals (IRLS), and a prior toward the
-  initial pose (`prior_px` wide, growing with the ROI side; without masks `nomask_prior_px`,
-  depth held, as with `Observation.hold_depth`, unless there is depth; with our network's
+  initial pose (`prior_px` wide, growing with the ROI side; without masks `colour_prior_px`
+  and `colour_turn_prior_px`, or `nomask_prior_px` without the colour term, the depth held,
+  as with `Observation.hold_depth`, unless there is depth; with our network's
   masks the rotation's `net_mask_turn_px`, `Observation.turn_prior_px`);
 - the render-domain bias (`_Level.rebias`) subtracted from every render, carried along by
   the image motion of the in-plane parameters (`_Level.bias_at`), and re-estimated whenever
@@ -52,6 +56,7 @@ import numpy as np
 from sgpose_cli.geometry import roi as groi
 from sgpose_cli.geometry.camera import EMPTY_BOX, mask_box_xyxy, project_centre, project_pts
 from sgpose_cli.pose.geometry import roi_box
+from sgpose_cli.refine import region
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.render import (REFERENCE_MAX_SIDE, SurfelTensors, coverage_factor,
                                       render_coverage, render_roi, render_rois,
@@ -186,14 +191,18 @@ def depth_residuals(ren: dict, observed: np.ndarray, px_per_m: float, cfg: Refin
 
 
 def residuals(ren: dict, cr: dict, cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(silhouette, photometric) residuals of a render against the crops, unweighted but for
-    the silhouette's occlusion weights (module docstring)."""
+    """(silhouette, photometric) residuals of a render against the crops, weighted but for
+    the robust weights (module docstring)."""
     a, img = ren["alpha"], cr["image"]
+    w_sil = cfg.silhouette_weight
     if cr["full"] is not None:
         sil = a - cr["full"]
     elif cr["visib"] is not None:
         sil = a - cr["visib"]
         sil = np.where(sil > 0, cfg.occluded_weight * sil, sil)
+    elif cr.get("posterior") is not None:
+        sil, w_sil = a - cr["posterior"], cfg.colour_weight
+        sil = np.where(sil > 0, cfg.colour_occluded_weight * sil, sil)
     else:
         sil = np.zeros(0)
     if cr["visib"] is not None:
@@ -202,7 +211,7 @@ def residuals(ren: dict, cr: dict, cfg: RefineConfig) -> tuple[np.ndarray, np.nd
         pho = cr["full"][..., None] * (ren["rgb"] - img)
     else:
         pho = ren["rgb"] - a[..., None] * img        # composited over the image, minus it
-    return cfg.silhouette_weight * sil.ravel(), cfg.photometric_weight * pho.ravel()
+    return w_sil * sil.ravel(), cfg.photometric_weight * pho.ravel()
 
 
 class _Level:
@@ -216,14 +225,20 @@ class _Level:
         self.cr = crops(obs, self.fr, self.blur)
         self.p0 = params_of(R, t, R0, t0, obs.K, self.fr)    # this level's start from the init
         self.masked = obs.visib is not None or obs.full is not None
+        # without masks, the colour posterior stands in for the full mask (`region.py`)
+        self.region = not self.masked and cfg.colour_bins > 0
         self.depth = self._observed_depth()
         # without masks, or with masks whose scale is not trusted, the depth is held unless
-        # the observation measures it
-        self.hold_depth = (obs.hold_depth or not self.masked) and self.depth is None
+        # the observation measures it (or the colour posterior is trusted with it)
+        fits_depth = self.masked or (self.region and cfg.colour_depth)
+        self.hold_depth = (obs.hold_depth or not fits_depth) and self.depth is None
         self.px_per_m = self.fr.radius / self.t[2]          # silhouette px per metre of depth
         # the prior's width per parameter (ROI px of this level)
-        self.sigma = np.full(6, (cfg.prior_px if self.masked else cfg.nomask_prior_px)
-                             * self.fr.ratio)
+        width = cfg.prior_px if self.masked else \
+            cfg.colour_prior_px if self.region else cfg.nomask_prior_px
+        self.sigma = np.full(6, width * self.fr.ratio)
+        if self.region:
+            self.sigma[:3] = cfg.colour_turn_prior_px * self.fr.ratio
         if self.masked and obs.turn_prior_px > 0:
             self.sigma[:3] = obs.turn_prior_px * self.fr.ratio
         self.n = float(self.fr.size ** 2)
@@ -231,6 +246,20 @@ class _Level:
         self.w_pho = self.w_dep = None
         self.last: tuple[np.ndarray, dict] | None = None    # the latest render and its p
         self.rebias(np.zeros(6))
+        if self.region:
+            self.cr["posterior"] = _blur(self._posterior(), self.blur)
+
+    def _posterior(self) -> np.ndarray:
+        """P(object | colour) (S,S) of the level's crop: the foreground colours those of the
+        supersampled render at the level's start, the background ones those of the ring
+        around the ROI (`region.py`)."""
+        cfg, fr = self.cfg, self.fr
+        fg = region.render_colours(self.start["rgb"], self.start["alpha"])
+        bg = region.background_ring(self.obs.image, fr.center, fr.scale, cfg.colour_ring,
+                                    int(round(cfg.colour_ring * fr.size)))
+        return region.posterior(crops(self.obs, fr)["image"],
+                                region.histogram(*fg, cfg.colour_bins),
+                                region.histogram(*bg, cfg.colour_bins), cfg.colour_bins)
 
     def _observed_depth(self) -> np.ndarray | None:
         """The observed depth (m) cut to the frame without resampling between pixels, inside
