@@ -24,7 +24,8 @@ from sgpose_cli.cli.common import (AppContext, ProgressBars, device_option, echo
                    "object of the CSV; each needs a reconstruction].")
 @click.option("--masks", default=None,
               help="A BOP22 segmentation JSON (COCO RLE, as CNOS writes), or 'oracle' for the "
-                   "dataset's GT masks (an upper bound) [default: none, photometric only].")
+                   "dataset's GT masks (an upper bound) [default: none: the image's colour "
+                   "posterior in the mask's place, the depth held].")
 @click.option("--model", "model_dir", type=click.Path(path_type=Path, file_okay=False),
               default=None, help="A trained pose model (WORKSPACE/pose/NAME) whose predicted "
                                  "masks on each estimate's box the silhouette term uses.")
