@@ -89,7 +89,7 @@ def refine_icp(s: SurfelTensors, obs: Observation, R: np.ndarray, t: np.ndarray,
         return Refined(R, t, float("nan"), 0, time.perf_counter() - t0)
     t = median_depth_step(s, obs, R, t, mask, cfg)
     tree, cost = s.tree, float("nan")
-    follow = obs.visib is None and obs.full is None
+    follow = not obs.masked
     for k in range(cfg.icp_iterations):
         if follow and k > 0:
             # without masks the points are those inside the current pose's silhouette (one

@@ -28,8 +28,7 @@ def refine_pose(s: SurfelTensors, obs: Observation, hypotheses: list[tuple[np.nd
         # with a mask the starts stay hypotheses beside ICP's poses: ICP can run off to a wrong
         # fit of the surface, which the silhouette then tells apart; without one the starts'
         # cost is no guide (a pose off the object sees background)
-        masked = obs.visib is not None or obs.full is not None
-        hypotheses = icp + list(hypotheses) if masked else icp or hypotheses
+        hypotheses = icp + list(hypotheses) if obs.masked else icp or hypotheses
     out = refine_rgb(s, obs, hypotheses, cfg)
     out.seconds = time.perf_counter() - t0
     return out

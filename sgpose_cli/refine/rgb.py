@@ -76,6 +76,11 @@ class Observation:
     hold_depth: bool = False          # keep the start's depth even with masks
     turn_prior_px: float = 0.0        # > 0: the rotation's prior width instead of prior_px
 
+    @property
+    def masked(self) -> bool:
+        """Whether a visible or full mask is given."""
+        return self.visib is not None or self.full is not None
+
 
 def mask_trust(cfg: RefineConfig, source: str) -> dict:
     """The Observation fields for masks from `source` ("network", "oracle", "file", "none"):
@@ -222,9 +227,10 @@ class _Level:
         self.s, self.obs, self.R, self.t, self.cfg = s, obs, R, t, cfg
         self.fr = roi_frame(s, obs, R, t, cfg.levels[level], cfg)
         self.blur = float(cfg.blur[level])
-        self.cr = crops(obs, self.fr, self.blur)
+        sharp = crops(obs, self.fr)                         # the colour posterior reads it
+        self.cr = {k: None if v is None else _blur(v, self.blur) for k, v in sharp.items()}
         self.p0 = params_of(R, t, R0, t0, obs.K, self.fr)    # this level's start from the init
-        self.masked = obs.visib is not None or obs.full is not None
+        self.masked = obs.masked
         # without masks, the colour posterior stands in for the full mask (`region.py`)
         self.region = not self.masked and cfg.colour_bins > 0
         self.depth = self._observed_depth()
@@ -247,18 +253,17 @@ class _Level:
         self.last: tuple[np.ndarray, dict] | None = None    # the latest render and its p
         self.rebias(np.zeros(6))
         if self.region:
-            self.cr["posterior"] = _blur(self._posterior(), self.blur)
+            self.cr["posterior"] = _blur(self._posterior(sharp["image"]), self.blur)
 
-    def _posterior(self) -> np.ndarray:
-        """P(object | colour) (S,S) of the level's crop: the foreground colours those of the
-        supersampled render at the level's start, the background ones those of the ring
-        around the ROI (`region.py`)."""
+    def _posterior(self, image: np.ndarray) -> np.ndarray:
+        """P(object | colour) (S,S) of the level's crop `image` (before the level's blur): the
+        foreground colours those of the supersampled render at the level's start, the
+        background ones those of the ring around the ROI (`region.py`)."""
         cfg, fr = self.cfg, self.fr
         fg = region.render_colours(self.start["rgb"], self.start["alpha"])
         bg = region.background_ring(self.obs.image, fr.center, fr.scale, cfg.colour_ring,
                                     int(round(cfg.colour_ring * fr.size)))
-        return region.posterior(crops(self.obs, fr)["image"],
-                                region.histogram(*fg, cfg.colour_bins),
+        return region.posterior(image, region.histogram(*fg, cfg.colour_bins),
                                 region.histogram(*bg, cfg.colour_bins), cfg.colour_bins)
 
     def _observed_depth(self) -> np.ndarray | None:
