@@ -5,7 +5,9 @@ a rotation of D degrees about a random axis and a translation of T mm in a rando
 (depth and lateral alike), each instance is refined against its real image with the object
 Gaussian of an LM-O workspace (e.g. bench_pose.py's: `select-views` + `reconstruct --preset
 cpu`), with GT masks (the oracle row) and without masks; the first failures with GT masks
-are drawn to WS/refine_failures.png. `--masks network --model WS/pose/NAME`: the
+are drawn to WS/refine_failures.png. `--masks photometric`: no masks and no colour
+posterior (`colour_bins` 0, the former refiner), the baseline of the `none` rows in the same
+run. `--masks network --model WS/pose/NAME`: the
 network's visible and full masks on the perturbed pose's projected box (as `refine --model`,
 the network's depth kept unless `net_mask_depth`). The baseline in the same run is the
 perturbed pose itself (no refinement); the CAD upper bound refines with surfels sampled on the
@@ -16,13 +18,14 @@ errors after, and the milliseconds per instance.
 With `--megapose CSV` (MegaPose's public LM-O estimates, bop_toolkit
 `bop_toolkit_lib/tests/data/results_sub/cnos-fastsammegapose_lmo-test_*.csv`), its top estimate
 per target of the chosen objects on every `--image-step`-th image is refined by `sgpose refine`
-(GT masks, and no masks) and both are scored by `sgpose eval` on the same targets: does our
-Gaussian improve another method's poses?
+(GT masks, no masks, and no masks without the colour posterior) and all are scored by `sgpose
+eval` on the same targets: does our Gaussian improve another method's poses?
 With `--dataset WS/bop/NAME --split train_pbr` the instances are synthetic images of the
 export (rendered from the same Gaussians, with depth), scored against the export's own point
 clouds; `--depth off,on` adds the RGB-D refinement (median-depth step and ICP first).
 Run: .venv/bin/python benchmarks/bench_refine.py --workspace WS [--objects ape,cat,driller]
-     [--per-object 20] [--starts 0/0,10/30,20/60] [--masks oracle,none] [--depth off[,on]]
+     [--per-object 20] [--starts 0/0,10/30,20/60] [--masks oracle,none,photometric]
+     [--depth off[,on]]
      [--dataset DIR --split test|train_pbr] [--cad] [--megapose CSV --image-step 4]
      [--set KEY=VALUE ...]
 """
@@ -33,6 +36,7 @@ import argparse
 import ast
 import itertools
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -122,7 +126,9 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                         m = (vis.astype(np.float32), full.astype(np.float32)) \
                             if mk == "oracle" else (None, None)
                     obs = Observation(img, K, *m, depth, **mask_trust(cfg, mk))
-                    r = refine_pose(s[o], obs, [(R0, t0)], cfg, use_depth=dm == "on")
+                    # "photometric": no masks and no colour posterior, the former refiner
+                    c = replace(cfg, colour_bins=0) if mk == "photometric" else cfg
+                    r = refine_pose(s[o], obs, [(R0, t0)], c, use_depth=dm == "on")
                     ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
                                  o in SYMMETRIC)
                     if not ok and mk == "oracle" and len(failures) < 6:
@@ -166,7 +172,7 @@ def table(rows: list[dict], names: dict[int, str]) -> None:
     keys = sorted({(r["src"], r["masks"], r["depth"], r["start"]) for r in rows},
                   key=lambda k: (k[0], k[1], k[2], float(k[3].split()[0])))
     objs = sorted({r["obj"] for r in rows})
-    print(f"\n{'source':<9}{'masks':<8}{'depth':<6}{'start':<16}" +
+    print(f"\n{'source':<9}{'masks':<12}{'depth':<6}{'start':<16}" +
           "".join(f"{names[o]:>14}" for o in objs) + f"{'mean':>14}{'rot med':>9}{'mm med':>8}"
           f"{'ms':>7}")
     for src, mk, dm, st in keys:
@@ -175,20 +181,22 @@ def table(rows: list[dict], names: dict[int, str]) -> None:
         per = [[r for r in sel if r["obj"] == o] for o in objs]
         mean_b = np.mean([np.mean([r["before"] for r in rs]) for rs in per])
         mean_a = np.mean([np.mean([r["after"] for r in rs]) for rs in per])
-        print(f"{src:<9}{mk:<8}{dm:<6}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
+        print(f"{src:<9}{mk:<12}{dm:<6}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
               f"{mean_b:>8.2f}>{mean_a:.2f}{np.median([r['rot'] for r in sel]):>9.1f}"
               f"{np.median([r['mm'] for r in sel]):>8.1f}{np.median([r['ms'] for r in sel]):>7.0f}")
 
 
-def sg(ws: Path, *args: str) -> dict:
-    """One sgpose command with --json; its document."""
+def sg(ws: Path, *args: str, env: dict | None = None) -> dict:
+    """One sgpose command with --json (env: variables added to this one's); its document."""
     import json
+    import os
     import subprocess
     import sys
 
     from _common import REPO
     p = subprocess.run([sys.executable, "-m", "sgpose_cli.cli.main", "-q", "-w", str(ws), *args,
-                        "--json"], capture_output=True, text=True, cwd=REPO)
+                        "--json"], capture_output=True, text=True, cwd=REPO,
+                       env={**os.environ, **(env or {})})
     if p.returncode != 0:
         raise SystemExit(f"sgpose {' '.join(args)} failed:\n{p.stderr}")
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -216,11 +224,13 @@ def megapose(ws: Path, ds: io.BopDataset, objs: list[int], csv: Path, step: int)
     print(f"\nMegaPose (CNOS detections), {len(best)} estimates on {len(ims)} images, "
           f"{len(targets)} targets; mean over objects")
     print(f"{'':<24}" + "".join(f"{k:>12}" for k in keys) + f"{'ms':>8}")
-    for label in ("oracle", "nomask"):
+    # photometric: no masks and no colour posterior (the former refiner), nomask's baseline
+    for label in ("oracle", "nomask", "photometric"):
         src = ws / "results" / f"megapose-{label}_lmo-test.csv"
         src.write_text(format_results(best.values()))
         r = sg(ws, "refine", "--dataset", str(ds.root), "--results", str(src), *(
-            ["--masks", "oracle"] if label == "oracle" else []), "--depth", "off")
+            ["--masks", "oracle"] if label == "oracle" else []), "--depth", "off",
+            env={"SGPOSE_REFINE_COLOUR_BINS": "0"} if label == "photometric" else None)
         out = Path(r["outputs"]["results"])
         for name, f in ((f"before ({label} run)", src), (f"refined, {label}", out)):
             if name.startswith("before") and label != "oracle":
@@ -243,7 +253,8 @@ def main() -> None:
     ap.add_argument("--per-object", type=int, default=20)
     ap.add_argument("--starts", default="0/0,10/30,20/60", help="deg/mm,...")
     ap.add_argument("--masks", default="oracle,none",
-                    help="oracle, none and network (needs --model), comma-separated")
+                    help="oracle, none, photometric (no masks, colour_bins 0: the baseline of "
+                         "none) and network (needs --model), comma-separated")
     ap.add_argument("--model", type=Path, default=None,
                     help="WS/pose/NAME: the network's masks on each perturbed pose's box")
     ap.add_argument("--depth", default="off", help="off, on or off,on (RGB-D needs depth/)")
