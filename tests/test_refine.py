@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -468,3 +469,36 @@ def test_without_masks_the_colour_posterior_finds_the_object_and_recovers_its_sh
     assert deg < 2.0 and mm < 1.5, (deg, mm)
     old = refine_pose(s, bare, [(R, tp)], RefineConfig(colour_bins=0))
     assert _err(old.R, old.t, R, t)[1] > 4.0                # 6.8 mm
+
+
+def test_fusing_a_mask_with_the_colour_posterior_multiplies_their_odds():
+    m = np.array([0.2, 0.5, 0.9, 1.0, 0.0], np.float32)
+    assert np.allclose(region.fuse(m, np.full(5, 0.5)), np.clip(m, 1e-3, 1 - 1e-3), atol=1e-6)
+    post = np.array([0.3, 0.7, 0.9, 0.01, 0.99])
+    out = region.fuse(np.full(5, 0.5), post)
+    assert np.allclose(out, post, atol=1e-6)               # an unsure mask takes the colours
+    both = region.fuse(np.array([0.8, 1.0, 0.0]), np.array([0.8, 1e-4, 1 - 1e-4]))
+    assert both[0] > 0.9                                   # agreeing evidence adds up
+    assert both[1] < 0.5 < both[2]                         # a confident colour overrules a 0 / 1
+
+
+def test_an_unsure_mask_fused_with_the_colours_fits_the_object_better(recon_ws, example_root):
+    """A network-like full and visible mask (the true one dilated by 4 px and blurred: too
+    wide, soft at the rim) fused with the colour posterior (`colour_fuse`, our network's masks)
+    overlaps the true mask more than the given one does, and a lateral shift is recovered
+    closer with it (the rotation, turned by the too wide mask, about 5 deg off either way)."""
+    s, obs, R, t = _scene(recon_ws, example_root, 2)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
+    wide = cv2.GaussianBlur(cv2.dilate(obs.full, k), (0, 0), 3.0)
+    cfg, last = RefineConfig(), len(RefineConfig().levels) - 1
+    unsure = Observation(obs.image, obs.K, wide, wide, hold_depth=True)
+    fused = Observation(obs.image, obs.K, wide, wide, hold_depth=True, colour_fuse=True)
+    lv, lf = (_Level(s, o, R, t, R, t, last, cfg) for o in (unsure, fused))
+    true = crops(obs, lv.fr)["full"] > 0.5
+    iou = lambda a: np.sum((a > 0.5) & true) / np.sum((a > 0.5) | true)  # noqa: E731
+    # 0.79 > 0.83 here
+    assert iou(lf.cr["full"]) > iou(lv.cr["full"]) + 0.02, (iou(lv.cr["full"]), iou(lf.cr["full"]))
+    tp = t + np.array([0.008, -0.006, 0.0])               # lateral only: the depth is held
+    mm = [_err(o.R, o.t, R, t)[1] for o in (refine_pose(s, ob, [(R, tp)], cfg)
+                                            for ob in (unsure, fused))]
+    assert mm[1] < 1.0 < mm[0], mm                        # 1.85 > 0.56 mm here

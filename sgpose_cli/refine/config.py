@@ -76,6 +76,13 @@ class RefineConfig:
     with the 2,000-iteration network, 2 px kept 0.93 of exact poses (0.70 with 0) and brought
     back 0.43 from 10 deg / 30 mm (0.27), but took `eval --model --refine` from ADD(S)-0.1d
     0.087 to 0.054 (Proj@5px 0.197 to 0.107), hence the default."""
+    net_mask_colour: bool = True
+    """With our network's masks, fuse each with the colour posterior of the image (`region.fuse`,
+    the product of their odds: where the network is unsure, the colours decide, where the
+    colours are ambiguous, the network). On LM-O with the 3,000-iteration network's masks, 20
+    real instances each of ape, cat and driller: 0.70 > 0.82 of exact poses kept, 0.25 > 0.37
+    back from 10 deg / 30 mm; `eval --model --refine` on the 471 instances Proj@5px 0.164 >
+    0.208 at equal ADD(S)-0.1d (docs/refine.md)."""
     depth_weight: float = 1.0
     """Weight of the rendered depth against the observed one (RGB-D, `--depth`), whose
     residuals are in ROI px of the silhouette motion that the same depth error gives; 0 leaves

@@ -9,6 +9,7 @@ start's silhouette holds background where the start is off), the background one 
 of the image around the ROI, outside the square where the object can be. Per pixel,
 P(object | colour) = p_f / (p_f + p_b) with both densities normalised (equal priors), so a
 pixel whose colour is as common on the object as around it reads 0.5 and moves no boundary.
+A given soft mask (our network's) is fused with the posterior by `fuse`.
 """
 
 from __future__ import annotations
@@ -64,3 +65,13 @@ def render_colours(rgb: np.ndarray, alpha: np.ndarray, min_alpha: float = 0.9
     m = alpha.ravel() > min_alpha
     a = np.maximum(alpha.ravel()[m], 1e-6)
     return np.clip(rgb.reshape(-1, 3)[m] / a[:, None], 0.0, 1.0), np.ones(int(m.sum()))
+
+
+def fuse(mask: np.ndarray, post: np.ndarray, eps: float = 1e-3) -> np.ndarray:
+    """The fused probability (H,W) of a soft mask (H,W) in [0, 1] and a colour posterior (H,W),
+    as two independent pieces of evidence with equal priors: odds(out) = odds(mask) *
+    odds(post), so a posterior of 0.5 leaves the mask as it is, and a mask of 0.5 takes the
+    posterior. The mask is clipped to [eps, 1 - eps] so that a confident colour can overrule
+    it (a sigmoid's 0 or 1 would be final); the posterior has its own floor (`posterior`)."""
+    m = np.clip(mask, eps, 1.0 - eps)
+    return (m * post / (m * post + (1.0 - m) * (1.0 - post))).astype(np.float32)

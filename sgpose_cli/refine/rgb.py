@@ -17,6 +17,8 @@ conditioned as the in-plane terms):
 - silhouette: rendered alpha - the full-mask probability (GS-Pose's silhouette term: what fixes
   depth); with a visible mask only, alpha - visible, down-weighted where the render may be
   hidden (`occluded_weight`);
+- our network's masks fused with the colour posterior first (`Observation.colour_fuse`,
+  `region.fuse`);
 - without any mask, the rendered alpha - the colour posterior P(object | colour) of the crop
   (`region.py`: PWP3D's region term, histograms of the render's colours and of a ring of the
   image around the ROI), the depth held and the rotation's prior narrow (`colour_*`);
@@ -75,6 +77,7 @@ class Observation:
     depth: np.ndarray | None = None   # (H,W) float32 z-depth (m), 0 where none
     hold_depth: bool = False          # keep the start's depth even with masks
     turn_prior_px: float = 0.0        # > 0: the rotation's prior width instead of prior_px
+    colour_fuse: bool = False         # fuse the masks with the colour posterior (unsure masks)
 
     @property
     def masked(self) -> bool:
@@ -84,11 +87,13 @@ class Observation:
 
 def mask_trust(cfg: RefineConfig, source: str) -> dict:
     """The Observation fields for masks from `source` ("network", "oracle", "file", "none"):
-    for our network's masks, its depth held unless `net_mask_depth` and its rotation kept
-    within `net_mask_turn_px` (config docstrings); none for the others."""
+    for our network's masks, its depth held unless `net_mask_depth`, its rotation kept
+    within `net_mask_turn_px` and the masks fused with the colour posterior if
+    `net_mask_colour` (config docstrings); none for the others."""
     if source != "network":
         return {}
-    return {"hold_depth": not cfg.net_mask_depth, "turn_prior_px": cfg.net_mask_turn_px}
+    return {"hold_depth": not cfg.net_mask_depth, "turn_prior_px": cfg.net_mask_turn_px,
+            "colour_fuse": cfg.net_mask_colour and cfg.colour_bins > 0}
 
 
 @dataclass
@@ -254,6 +259,11 @@ class _Level:
         self.rebias(np.zeros(6))
         if self.region:
             self.cr["posterior"] = _blur(self._posterior(sharp["image"]), self.blur)
+        elif self.masked and obs.colour_fuse:
+            # unsure masks (our network's) sharpened by the image's colours
+            post = self._posterior(sharp["image"])
+            self.cr.update({k: _blur(region.fuse(sharp[k], post), self.blur)
+                            for k in ("visib", "full") if sharp[k] is not None})
 
     def _posterior(self, image: np.ndarray) -> np.ndarray:
         """P(object | colour) (S,S) of the level's crop `image` (before the level's blur): the
