@@ -28,7 +28,9 @@ from sgpose_cli.cli.common import (AppContext, ProgressBars, device_option, echo
                    "posterior in the mask's place, the depth held].")
 @click.option("--model", "model_dir", type=click.Path(path_type=Path, file_okay=False),
               default=None, help="A trained pose model (WORKSPACE/pose/NAME) whose predicted "
-                                 "masks on each estimate's box the silhouette term uses.")
+                                 "masks on each estimate's box, fused with the image's colour "
+                                 "posterior, the silhouette term uses; only as good as its "
+                                 "masks (docs/refine.md).")
 @click.option("--depth", type=click.Choice(["auto", "on", "off"]), default="auto",
               show_default=True, help="RGB-D ICP first where the split has depth (auto), "
                                       "always (on: exit 2 without depth) or never.")
