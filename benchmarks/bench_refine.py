@@ -14,7 +14,8 @@ perturbed pose itself (no refinement); the CAD upper bound refines with surfels 
 GT meshes (`metrics/cad_surfels.py`, threshold calibrated on the same views) from the same
 starts. Success: ADD(S) < 0.1 d against the
 GT mesh (scoring only). Prints success before / after, the median rotation and translation
-errors after, and the milliseconds per instance.
+errors after, and the milliseconds per instance; then the success after refinement per visible
+fraction of the instances (0.3-0.6, 0.6-0.9, 0.9-1).
 With `--megapose CSV` (MegaPose's public LM-O estimates, bop_toolkit
 `bop_toolkit_lib/tests/data/results_sub/cnos-fastsammegapose_lmo-test_*.csv`), its top estimate
 per target of the chosen objects on every `--image-step`-th image is refined by `sgpose refine`
@@ -186,6 +187,26 @@ def table(rows: list[dict], names: dict[int, str]) -> None:
               f"{np.median([r['mm'] for r in sel]):>8.1f}{np.median([r['ms'] for r in sel]):>7.0f}")
 
 
+VISIB_BINS = ((0.3, 0.6), (0.6, 0.9), (0.9, 1.01))
+
+
+def by_visibility(rows: list[dict]) -> None:
+    """Success after refinement per visible fraction of the instances (where it fails)."""
+    keys = sorted({(r["src"], r["masks"], r["depth"], r["start"]) for r in rows},
+                  key=lambda k: (k[0], k[1], k[2], float(k[3].split()[0])))
+    heads = [f"visib {lo:.1f}-{min(hi, 1.0):.1f}" for lo, hi in VISIB_BINS]
+    print(f"\nby visible fraction: success after (instances)\n{'source':<9}{'masks':<12}"
+          f"{'depth':<6}{'start':<16}" + "".join(f"{h:>16}" for h in heads))
+    for key in keys:
+        sel = [r for r in rows if (r["src"], r["masks"], r["depth"], r["start"]) == key]
+        cells = []
+        for lo, hi in VISIB_BINS:
+            b = [r["after"] for r in sel if lo <= r["visib"] < hi]
+            cells.append(f"{np.mean(b):.2f} ({len(b)})" if b else "-")
+        print(f"{key[0]:<9}{key[1]:<12}{key[2]:<6}{key[3]:<16}" +
+              "".join(f"{c:>16}" for c in cells))
+
+
 def sg(ws: Path, *args: str, env: dict | None = None) -> dict:
     """One sgpose command with --json (env: variables added to this one's); its document."""
     import json
@@ -304,6 +325,7 @@ def main() -> None:
     if a.per_object > 0:
         rows = run_rows(ws, ds, objs, a, surfels)
         table(rows, {v: k for k, v in OBJS.items()})
+        by_visibility(rows)
         print(f"\n{len(rows)} refinements in {(time.time() - t0) / 60:.1f} min")
     if a.megapose is not None:
         megapose(ws, ds, objs, a.megapose, a.image_step)
