@@ -482,6 +482,15 @@ def test_fusing_a_mask_with_the_colour_posterior_multiplies_their_odds():
     assert both[1] < 0.5 < both[2]                         # a confident colour overrules a 0 / 1
 
 
+def test_only_our_networks_masks_are_fused_and_not_without_colour_bins():
+    from sgpose_cli.refine.rgb import mask_trust
+    assert mask_trust(RefineConfig(), "network")["colour_fuse"] is True
+    assert "colour_fuse" not in mask_trust(RefineConfig(), "oracle")
+    assert "colour_fuse" not in mask_trust(RefineConfig(), "file")
+    assert mask_trust(RefineConfig(colour_bins=0), "network")["colour_fuse"] is False
+    assert mask_trust(RefineConfig(net_mask_colour=False), "network")["colour_fuse"] is False
+
+
 def test_an_unsure_mask_fused_with_the_colours_fits_the_object_better(recon_ws, example_root):
     """A network-like full and visible mask (the true one dilated by 4 px and blurred: too
     wide, soft at the rim) fused with the colour posterior (`colour_fuse`, our network's masks)

@@ -82,7 +82,7 @@ class RefineConfig:
     colours are ambiguous, the network). On LM-O with the 3,000-iteration network's masks, 20
     real instances each of ape, cat and driller: 0.70 > 0.82 of exact poses kept, 0.25 > 0.37
     back from 10 deg / 30 mm; `eval --model --refine` on the 471 instances Proj@5px 0.164 >
-    0.208 at equal ADD(S)-0.1d (docs/refine.md)."""
+    0.208 at equal ADD(S)-0.1d (docs/refine.md). Off where `colour_bins` is 0."""
     depth_weight: float = 1.0
     """Weight of the rendered depth against the observed one (RGB-D, `--depth`), whose
     residuals are in ROI px of the silhouette motion that the same depth error gives; 0 leaves
@@ -96,7 +96,8 @@ class RefineConfig:
     colour_bins: int = 16
     """Without masks, the bins per RGB channel of the colour histograms whose posterior
     P(object | colour) stands in for the full mask (`region.py`, PWP3D's and RBOT's region
-    term); 0: no region term (the photometric term alone, the depth held). On LM-O without
+    term; also what `net_mask_colour` fuses with our network's masks); 0: no region term (the
+    photometric term alone, the depth held). On LM-O without
     masks, 20 real instances each of ape, cat and driller, from 10 deg / 30 mm: 0.00 > 0.45
     back within ADD(S)-0.1d, 1.00 > 0.98 of exact poses kept (docs/refine.md)."""
     colour_weight: float = 1.0
