@@ -15,7 +15,9 @@ GT meshes (`metrics/cad_surfels.py`, threshold calibrated on the same views) fro
 starts. Success: ADD(S) < 0.1 d against the
 GT mesh (scoring only). Prints success before / after, the median rotation and translation
 errors after, and the milliseconds per instance; then the success after refinement per visible
-fraction of the instances (0.3-0.6, 0.6-0.9, 0.9-1).
+fraction of the instances (0.3-0.6, 0.6-0.9, 0.9-1). With `--masks network` the first
+instances' network masks, colour posteriors and the two fused are drawn to
+WS/refine_network_masks.png.
 With `--megapose CSV` (MegaPose's public LM-O estimates, bop_toolkit
 `bop_toolkit_lib/tests/data/results_sub/cnos-fastsammegapose_lmo-test_*.csv`), its top estimate
 per target of the chosen objects on every `--image-step`-th image is refined by `sgpose refine`
@@ -95,7 +97,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
     cfg = a.cfg
     torch.set_num_threads(cfg.threads)
     starts = [tuple(float(x) for x in s.split("/")) for s in a.starts.split(",")]
-    rows, failures = [], []
+    rows, failures, sheet = [], [], []
     sp = a.split
     net = MaskSource(ds, sp, None, a.model) if "network" in a.masks.split(",") else None
     for o in objs:
@@ -127,6 +129,8 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                         m = (vis.astype(np.float32), full.astype(np.float32)) \
                             if mk == "oracle" else (None, None)
                     obs = Observation(img, K, *m, depth, **mask_trust(cfg, mk))
+                    if mk == "network" and si == 0 and len(sheet) < 6 and src == "gaussian":
+                        sheet.append(mask_panels(s[o], obs, R_g, t_g, full, cfg))
                     # "photometric": no masks and no colour posterior, the former refiner
                     c = replace(cfg, colour_bins=0) if mk == "photometric" else cfg
                     r = refine_pose(s[o], obs, [(R0, t0)], c, use_depth=dm == "on")
@@ -143,12 +147,35 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                                  "ms": r.seconds * 1000, "visib": scene.gt_info[im][k]
                                  ["visib_fract"]})
         print(f"  obj {o}: {len(items)} instances done", flush=True)
+    if sheet:
+        from sgpose_cli.figures import save_grid
+        save_grid(ws / "refine_network_masks.png", sheet, ["image", "network full mask",
+                  "colour posterior", "fused (net_mask_colour)", "GT full mask"],
+                  colorbars={1: "probability"})
+        print(f"  the network's masks, the posterior and the fused masks: "
+              f"{ws / 'refine_network_masks.png'}")
     if failures:
         from sgpose_cli.pose.overlays import overlay_sheet
         sheet = ws / ("refine_failures.png" if sp == "test" else f"refine_failures_{sp}.png")
         overlay_sheet(sheet, failures)
         print(f"  failures (oracle masks): {sheet}")
     return rows
+
+
+def mask_panels(s, obs: Observation, R_g, t_g, full_gt: np.ndarray, cfg) -> list:
+    """One row of the network-mask sheet at the GT pose's last-level ROI: the image, the
+    network's full mask, the colour posterior, the two fused, the GT full mask."""
+    from sgpose_cli.figures import Panel
+    from sgpose_cli.refine.rgb import _Level, crops
+    last = len(cfg.levels) - 1
+    plain = replace(obs, colour_fuse=False)
+    lv = _Level(s, plain, R_g, t_g, R_g, t_g, last, cfg)
+    lf = _Level(s, replace(obs, colour_fuse=True), R_g, t_g, R_g, t_g, last, cfg)
+    sharp = crops(replace(plain, full=full_gt.astype(np.float32)), lv.fr)
+    post = lf._posterior(sharp["image"])
+    scalar = lambda a: Panel(a, "viridis", 0.0, 1.0)  # noqa: E731
+    return [Panel((np.clip(sharp["image"], 0, 1) * 255).astype(np.uint8)), scalar(lv.cr["full"]),
+            scalar(post), scalar(lf.cr["full"]), scalar(sharp["full"])]
 
 
 def failure_overlay(img: np.ndarray, K: np.ndarray, r, R_g: np.ndarray, t_g: np.ndarray,
