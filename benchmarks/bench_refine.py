@@ -196,9 +196,14 @@ def cell(rs: list[dict]) -> str:
     return f"{np.mean([r['before'] for r in rs]):.2f}>{np.mean([r['after'] for r in rs]):.2f}"
 
 
-def table(rows: list[dict], names: dict[int, str]) -> None:
-    keys = sorted({(r["src"], r["masks"], r["depth"], r["start"]) for r in rows},
+def cell_keys(rows: list[dict]) -> list[tuple]:
+    """The (source, masks, depth, start) of every cell, the starts in increasing order."""
+    return sorted({(r["src"], r["masks"], r["depth"], r["start"]) for r in rows},
                   key=lambda k: (k[0], k[1], k[2], float(k[3].split()[0])))
+
+
+def table(rows: list[dict], names: dict[int, str]) -> None:
+    keys = cell_keys(rows)
     objs = sorted({r["obj"] for r in rows})
     print(f"\n{'source':<9}{'masks':<12}{'depth':<6}{'start':<16}" +
           "".join(f"{names[o]:>14}" for o in objs) + f"{'mean':>14}{'rot med':>9}{'mm med':>8}"
@@ -219,12 +224,10 @@ VISIB_BINS = ((0.3, 0.6), (0.6, 0.9), (0.9, 1.01))
 
 def by_visibility(rows: list[dict]) -> None:
     """Success after refinement per visible fraction of the instances (where it fails)."""
-    keys = sorted({(r["src"], r["masks"], r["depth"], r["start"]) for r in rows},
-                  key=lambda k: (k[0], k[1], k[2], float(k[3].split()[0])))
     heads = [f"visib {lo:.1f}-{min(hi, 1.0):.1f}" for lo, hi in VISIB_BINS]
     print(f"\nby visible fraction: success after (instances)\n{'source':<9}{'masks':<12}"
           f"{'depth':<6}{'start':<16}" + "".join(f"{h:>16}" for h in heads))
-    for key in keys:
+    for key in cell_keys(rows):
         sel = [r for r in rows if (r["src"], r["masks"], r["depth"], r["start"]) == key]
         cells = []
         for lo, hi in VISIB_BINS:

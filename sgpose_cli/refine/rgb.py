@@ -169,11 +169,11 @@ def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
     return cv2.GaussianBlur(a, (0, 0), sigma) if sigma > 0 else a
 
 
-def crops(obs: Observation, fr: RoiFrame, blur: float = 0.0) -> dict[str, np.ndarray | None]:
+def crops(obs: Observation, fr: RoiFrame) -> dict[str, np.ndarray | None]:
     """The image and masks cut to the frame, low-passed first as the rasterizer low-passes
     its surfels (a Gaussian of sqrt(2)/2 ROI px, 2DGS's filter), so that a zoomed-out ROI
-    neither aliases the texture nor sharpens the mask against the render; then blurred by
-    `blur` ROI px as the level's renders are."""
+    neither aliases the texture nor sharpens the mask against the render (a level blurs them
+    further, as its renders)."""
     # the extra blur from the image's resolution to the ROI's (image px)
     sigma = FILTER_SIZE * np.sqrt(max(0.0, 1.0 / fr.ratio ** 2 - 1.0))
     x0, y0 = (np.floor(fr.center - fr.scale / 2 - 4 * sigma - 2)).astype(int)
@@ -187,7 +187,7 @@ def crops(obs: Observation, fr: RoiFrame, blur: float = 0.0) -> dict[str, np.nda
         b = np.ascontiguousarray(a, np.float32).copy()
         if b[win].size and sigma > 0.3:
             b[win] = cv2.GaussianBlur(b[win], (0, 0), sigma)
-        return _blur(groi.crop(b, fr.center, fr.scale, fr.size), blur)
+        return groi.crop(b, fr.center, fr.scale, fr.size)
     return {"image": cut(obs.image), "visib": cut(obs.visib), "full": cut(obs.full)}
 
 
@@ -232,8 +232,7 @@ class _Level:
         self.s, self.obs, self.R, self.t, self.cfg = s, obs, R, t, cfg
         self.fr = roi_frame(s, obs, R, t, cfg.levels[level], cfg)
         self.blur = float(cfg.blur[level])
-        sharp = crops(obs, self.fr)                         # the colour posterior reads it
-        self.cr = {k: None if v is None else _blur(v, self.blur) for k, v in sharp.items()}
+        sharp = crops(obs, self.fr)         # blurred below, after the colour posterior read it
         self.p0 = params_of(R, t, R0, t0, obs.K, self.fr)    # this level's start from the init
         self.masked = obs.masked
         # without masks, the colour posterior stands in for the full mask (`region.py`)
@@ -256,14 +255,15 @@ class _Level:
         self.renders = 0
         self.w_pho = self.w_dep = None
         self.last: tuple[np.ndarray, dict] | None = None    # the latest render and its p
-        self.rebias(np.zeros(6))
+        self.rebias(np.zeros(6))                            # the posterior reads its render
         if self.region:
-            self.cr["posterior"] = _blur(self._posterior(sharp["image"]), self.blur)
+            sharp["posterior"] = self._posterior(sharp["image"])
         elif self.masked and obs.colour_fuse:
             # unsure masks (our network's) sharpened by the image's colours
             post = self._posterior(sharp["image"])
-            self.cr.update({k: _blur(region.fuse(sharp[k], post), self.blur)
-                            for k in ("visib", "full") if sharp[k] is not None})
+            sharp.update({k: region.fuse(sharp[k], post) for k in ("visib", "full")
+                          if sharp[k] is not None})
+        self.cr = {k: None if v is None else _blur(v, self.blur) for k, v in sharp.items()}
 
     def _posterior(self, image: np.ndarray) -> np.ndarray:
         """P(object | colour) (S,S) of the level's crop `image` (before the level's blur): the
