@@ -9,7 +9,8 @@ are drawn to WS/refine_failures.png. `--masks photometric`: no masks and no colo
 posterior (`colour_bins` 0, the former refiner), the baseline of the `none` rows in the same
 run. `--masks network --model WS/pose/NAME`: the
 network's visible and full masks on the perturbed pose's projected box (as `refine --model`,
-the network's depth kept unless `net_mask_depth`). The baseline in the same run is the
+the network's depth kept unless `net_mask_depth`, fused with the colour posterior;
+`network-raw` the same masks unfused, `net_mask_colour` false). The baseline in the same run is the
 perturbed pose itself (no refinement); the CAD upper bound refines with surfels sampled on the
 GT meshes (`metrics/cad_surfels.py`, threshold calibrated on the same views) from the same
 starts. Success: ADD(S) < 0.1 d against the
@@ -59,6 +60,7 @@ from sgpose_cli.views.views_file import load_views, views_path
 
 OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
 SYMMETRIC = {10}
+NETWORK = {"network", "network-raw"}        # mask kinds read from the network (--model)
 
 
 def instances(ws: Path, ds: io.BopDataset, obj: int, n: int, min_visib: float = 0.3,
@@ -99,7 +101,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
     starts = [tuple(float(x) for x in s.split("/")) for s in a.starts.split(",")]
     rows, failures, sheet = [], [], []
     sp = a.split
-    net = MaskSource(ds, sp, None, a.model) if "network" in a.masks.split(",") else None
+    net = MaskSource(ds, sp, None, a.model) if NETWORK & set(a.masks.split(",")) else None
     for o in objs:
         pts = models[o].pts[::max(1, len(models[o].pts) // 1000)]
         # with the network's masks, none of the images it trained on (for every row)
@@ -123,16 +125,19 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                                                           a.depth.split(",")):
                     if dm == "on" and depth is None:
                         raise SystemExit(f"--depth on: {dpath} is missing")
-                    if mk == "network":      # on the perturbed pose's box, as refine --model
+                    # the same-run baselines: "photometric", no masks and no colour
+                    # posterior (the former refiner); "network-raw", the network's masks unfused
+                    c = replace(cfg, colour_bins=0) if mk == "photometric" else \
+                        replace(cfg, net_mask_colour=False) if mk == "network-raw" else cfg
+                    source = "network" if mk in NETWORK else mk
+                    if source == "network":  # on the perturbed pose's box, as refine --model
                         m = net.get(scene, im, o, img, K, projected_box(s[o], K, R0, t0), t0)
                     else:
                         m = (vis.astype(np.float32), full.astype(np.float32)) \
                             if mk == "oracle" else (None, None)
-                    obs = Observation(img, K, *m, depth, **mask_trust(cfg, mk))
+                    obs = Observation(img, K, *m, depth, **mask_trust(c, source))
                     if mk == "network" and si == 0 and len(sheet) < 6 and src == "gaussian":
                         sheet.append(mask_panels(s[o], obs, R_g, t_g, full, cfg))
-                    # "photometric": no masks and no colour posterior, the former refiner
-                    c = replace(cfg, colour_bins=0) if mk == "photometric" else cfg
                     r = refine_pose(s[o], obs, [(R0, t0)], c, use_depth=dm == "on")
                     ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
                                  o in SYMMETRIC)
@@ -305,7 +310,9 @@ def main() -> None:
     ap.add_argument("--starts", default="0/0,10/30,20/60", help="deg/mm,...")
     ap.add_argument("--masks", default="oracle,none",
                     help="oracle, none, photometric (no masks, colour_bins 0: the baseline of "
-                         "none) and network (needs --model), comma-separated")
+                         "none), network (needs --model) and network-raw (its masks not fused "
+                         "with the colours, net_mask_colour false: the baseline of network), "
+                         "comma-separated")
     ap.add_argument("--model", type=Path, default=None,
                     help="WS/pose/NAME: the network's masks on each perturbed pose's box")
     ap.add_argument("--depth", default="off", help="off, on or off,on (RGB-D needs depth/)")
@@ -319,7 +326,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a RefineConfig value, e.g. depth_weight=0 (repeatable)")
     a = ap.parse_args()
-    if "network" in a.masks.split(",") and a.model is None:
+    if NETWORK & set(a.masks.split(",")) and a.model is None:
         ap.error("--masks network needs --model WS/pose/NAME")
     try:
         a.cfg = with_values(RefineConfig(), {k: ast.literal_eval(v) for k, v in
