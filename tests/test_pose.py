@@ -355,3 +355,32 @@ def test_colour_augment_is_its_plain_reference_bit_for_bit():
         b = colour_augment(img, np.random.default_rng(s), levels, 0.3)
         assert a.dtype == b.dtype == np.float32 and a.shape == b.shape == img.shape
         assert np.array_equal(a, b), s
+
+
+def test_visible_box_rois_are_drawn_around_the_visible_box_and_decode_to_the_pose(
+        example_export, tmp_path):
+    """visib_box 1 draws every training ROI around the visible box (the test-time oracle's),
+    its SITE target decodes back to the GT translation, and its window is the cached one;
+    at 0 the ROIs stay amodal."""
+    from sgpose_cli.geometry.camera import clip_xywh
+    from sgpose_cli.geometry.roi import roi_window
+    from sgpose_cli.pose import geometry as pg
+    root = example_export / "bop/example"
+    cfg = replace(pose_preset("tiny"), iterations=5, loader_cache_mb=64.0)
+    runs = {v: PoseTraining(root, tmp_path / str(v), replace(cfg, visib_box=v), [1, 2])
+            for v in (0.0, 1.0)}
+    occluded = 0
+    for v, run in runs.items():
+        ds = run.ds_syn
+        for i in range(len(ds)):
+            it, s = ds.items[i], ds.sample(i, np.random.default_rng(i))
+            w, h = ds.window(i).width, ds.window(i).height
+            box = clip_xywh(it.bbox_visib if v else it.bbox_obj, w, h)
+            np.testing.assert_allclose(s.box_wh, box[2:])
+            occluded += v and not np.allclose(it.bbox_visib, it.bbox_obj)
+            t = pg.site_decode(*(torch.as_tensor(np.asarray(a, float))[None] for a in
+                                 (s.gt_site, s.K, s.center, s.box_wh, s.ratio)))
+            np.testing.assert_allclose(t[0].numpy(), it.t, atol=1e-9)
+            # the kept window holds the drawn ROI: no sample reads its files again
+            assert ds.cache[i].holds(*roi_window(s.center, float(s.scale), w, h))
+    assert occluded > 0

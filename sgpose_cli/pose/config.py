@@ -53,6 +53,11 @@ class PoseConfig:
     their annotated objects (the others procedural)."""
     colour_prob: float = 0.8
     """Colour augmentation probability."""
+    visib_box: float = 0.0
+    """Share of the training ROIs drawn (with the same dynamic zoom-in) around the instance's
+    visible box instead of its amodal one. The oracle test boxes (`bbox_visib`) and a
+    detector's are visible boxes: around an occluded object the ROI is then smaller and
+    off-centre, and the amodal object overflows it, which amodal training ROIs never show."""
     noise: str = "fixed"
     """Sensor noise of the colour augmentation: fixed (sigma uniform in [0, 0.04]) or views
     (each synthetic ROI takes the noise level of a real ROI of the export's train_real, less
@@ -98,6 +103,7 @@ class PoseConfig:
                  ("flat_frac", 0 <= self.flat_frac <= 1, "in [0, 1]"),
                  ("real_ratio", 0 <= self.real_ratio <= 1, "in [0, 1]"),
                  ("bg_real_ratio", 0 <= self.bg_real_ratio <= 1, "in [0, 1]"),
+                 ("visib_box", 0 <= self.visib_box <= 1, "in [0, 1]"),
                  ("noise", self.noise in ("fixed", "views"), "fixed or views"),
                  ("jpeg_prob", 0 <= self.jpeg_prob <= 1, "in [0, 1]"),
                  ("val_frac", 0 <= self.val_frac < 1, "in [0, 1)"),

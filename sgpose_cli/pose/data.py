@@ -275,8 +275,9 @@ class RoiDataset:
                  classes: list[int], in_res: int, aug: bool = True, bg_prob: float = 0.5,
                  colour_prob: float = 0.8, real_bgs: RealBackgrounds | None = None,
                  bg_real_ratio: float = 0.0, noise_levels: np.ndarray | None = None,
-                 jpeg_prob: float = 0.0, cache_mb: float = 0.0):
+                 jpeg_prob: float = 0.0, cache_mb: float = 0.0, visib_box: float = 0.0):
         self.root, self.items, self.models = Path(root), instances, models
+        self.visib_box = visib_box if aug else 0.0
         self.classes, self.in_res, self.out_res = classes, in_res, in_res // 4
         self.aug, self.bg_prob, self.colour_prob = aug, bg_prob, colour_prob
         self.real_bgs = real_bgs if bg_real_ratio > 0 else None
@@ -310,6 +311,9 @@ class RoiDataset:
         img8 = io.read_image(ds.rgb_path(it.split, it.scene, it.im_id))
         h, w = img8.shape[:2]
         x0, y0, x1, y1 = pg.roi_bound(clip_xywh(it.bbox_obj, w, h), (w, h))
+        if self.visib_box > 0:         # the visible box's ROIs too: the part it can see
+            a = pg.roi_bound(clip_xywh(it.bbox_visib, w, h), (w, h))
+            x0, y0, x1, y1 = min(x0, a[0]), min(y0, a[1]), max(x1, a[2]), max(y1, a[3])
         if need is not None:           # never reached with roi_box's draws: a safe fallback
             x0, y0, x1, y1 = min(x0, need[0]), min(y0, need[1]), max(x1, need[2]), \
                 max(y1, need[3])
@@ -334,6 +338,11 @@ class RoiDataset:
         wi = self.window(i)
         w, h = wi.width, wi.height
         box = clip_xywh(it.bbox_obj, w, h)                   # amodal, clipped to the image
+        # a share around the visible box, the box of the test-time oracle and of a detector:
+        # an occluded object then overflows its ROI as at test (drawn only when on, so the
+        # default's random stream is unchanged)
+        if rng is not None and self.visib_box > 0 and rng.random() < self.visib_box:
+            box = clip_xywh(it.bbox_visib, w, h)
         c, s = pg.roi_box(box, (w, h), rng if self.aug else None)
         x0, y0, x1, y1 = groi.roi_window(c, s, w, h)
         if not wi.holds(x0, y0, x1, y1):

@@ -129,7 +129,8 @@ class PoseTraining:
         def mk(items: list, aug: bool, levels: np.ndarray | None = None) -> RoiDataset:
             return RoiDataset(self.root, items, self.models, classes, cfg.in_res, aug,
                               cfg.bg_prob, cfg.colour_prob, real_bgs, cfg.bg_real_ratio,
-                              levels, cfg.jpeg_prob, cfg.loader_cache_mb if aug else 0.0)
+                              levels, cfg.jpeg_prob, cfg.loader_cache_mb if aug else 0.0,
+                              cfg.visib_box)
         self.photometric: PhotometricStats | None = None
         levels = real_levels = None
         if cfg.noise == "views":
