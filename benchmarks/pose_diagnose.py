@@ -10,7 +10,8 @@ PnP-RANSAC on those correspondences (deg, the least over the object's symmetries
 projected-centre error (px) and the depth error (mm) of Patch-PnP. Synthetic: the instances
 train-pose held back for its validation curve; real: the test instances of images that
 neither a reconstruction nor the network trained on. Needs no mesh: poses and masks only.
-Prints per object and mean of the per-instance medians, for both sources.
+Prints per object and mean of the per-instance medians, for both sources, then the same
+medians per bin of BOP's visible fraction (all objects together).
 Run: .venv/bin/python benchmarks/pose_diagnose.py --workspace WS --dataset WS/lmo
      [--name lmo] [--model WS/pose/lmo] [--max 300]
 """
@@ -35,6 +36,8 @@ from sgpose_cli.pose.data import index_instances
 from sgpose_cli.pose.infer import PoseModel, forward_roi, load_model
 from sgpose_cli.pose.train import split_val
 
+VISIB_BINS = ((0.1, 0.5), (0.5, 0.7), (0.7, 0.9), (0.9, 1.01))
+
 
 def instance_metrics(model: PoseModel, img: np.ndarray, vis_gt: np.ndarray,
                      full_gt: np.ndarray, it, syms: np.ndarray) -> dict[str, float]:
@@ -46,19 +49,53 @@ def instance_metrics(model: PoseModel, img: np.ndarray, vis_gt: np.ndarray,
     return roi_diagnostics(f, cut(vis_gt), it.K, it.R, it.t, syms, cut(full_gt))
 
 
-def diagnose(model: PoseModel, root: Path, items: list, syms: dict) -> dict[int, dict]:
-    """Per object: the medians over its instances of each diagnostic, and the count."""
-    ds, rows, key, img = io.BopDataset(root), {}, None, None
+def instance_rows(model: PoseModel, root: Path, items: list, syms: dict
+                  ) -> list[tuple[object, dict[str, float]]]:
+    """(instance, its diagnostics) for each of items, each image read once."""
+    ds, rows, key, img = io.BopDataset(root), [], None, None
     for it in sorted(items, key=lambda i: (i.split, i.scene, i.im_id)):
-        if key != (it.split, it.scene, it.im_id):          # each image read once
+        if key != (it.split, it.scene, it.im_id):
             key = (it.split, it.scene, it.im_id)
             img = io.read_image(ds.rgb_path(*key)).astype(np.float32) / 255.0
         vis = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id, visib=True))
         full = io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id))
-        rows.setdefault(it.obj_id, []).append(instance_metrics(model, img, vis, full, it,
-                                                               syms[it.obj_id]))
-    return {o: {"n": len(rs), **{k: finite_stat(np.median, [r[k] for r in rs]) for k in KEYS}}
-            for o, rs in rows.items()}
+        rows.append((it, instance_metrics(model, img, vis, full, it, syms[it.obj_id])))
+    return rows
+
+
+def medians(rows: list[dict[str, float]]) -> dict:
+    """The count and the median of each diagnostic over rows."""
+    return {"n": len(rows), **{k: finite_stat(np.median, [r[k] for r in rows]) for k in KEYS}}
+
+
+def per_object(rows: list) -> dict[int, dict]:
+    """Per object: the medians over its instances of each diagnostic, and the count."""
+    by: dict[int, list] = {}
+    for it, r in rows:
+        by.setdefault(it.obj_id, []).append(r)
+    return {o: medians(rs) for o, rs in by.items()}
+
+
+def visible_fractions(root: Path, items: list) -> dict[tuple, float]:
+    """BOP's stored visib_fract of each instance, by (split, scene, im_id, gt_id)."""
+    ds, out = io.BopDataset(root), {}
+    for split, scene in sorted({(i.split, i.scene) for i in items}):
+        info = io.load_scene_gt_info(ds.scene_dir(split, scene) / "scene_gt_info.json")
+        for im, insts in info.items():
+            for k, e in enumerate(insts):
+                out[(split, scene, im, k)] = float(e["visib_fract"])
+    return out
+
+
+def by_visibility(rows: list, fract: dict[tuple, float]) -> dict[str, dict]:
+    """The medians of the instances in each visible-fraction bin, all objects together: the
+    occluded instances are where the real depth error is largest."""
+    out = {}
+    for lo, hi in VISIB_BINS:
+        rs = [r for it, r in rows
+              if lo <= fract[(it.split, it.scene, it.im_id, it.gt_id)] < hi]
+        out[f"{lo:.1f}-{min(hi, 1.0):.1f}"] = medians(rs)
+    return out
 
 
 def finite_stat(fn, v: list[float]) -> float:
@@ -68,12 +105,13 @@ def finite_stat(fn, v: list[float]) -> float:
     return float(fn(v)) if v else float("nan")
 
 
-def print_table(label: str, per_obj: dict[int, dict]) -> None:
-    """One source's table, per object and the mean over objects."""
+def print_table(label: str, per_obj: dict, first: str = "object") -> None:
+    """One source's table, per object (or bin) and the mean over them."""
     print(f"\n{label}")
-    print(f"{'object':<12}{'n':>5}" + "".join(f"{k:>16}" for k in KEYS))
+    print(f"{first:<12}{'n':>5}" + "".join(f"{k:>16}" for k in KEYS))
     for o, d in sorted(per_obj.items()):
-        print(f"{obj_unit(o):<12}{d['n']:>5}" + "".join(f"{d[k]:>16.2f}" for k in KEYS))
+        name = obj_unit(o) if isinstance(o, int) else o
+        print(f"{name:<12}{d['n']:>5}" + "".join(f"{d[k]:>16.2f}" for k in KEYS))
     print(f"{'mean':<12}{sum(d['n'] for d in per_obj.values()):>5}" +
           "".join(f"{finite_stat(np.mean, [d[k] for d in per_obj.values()]):>16.2f}"
                   for k in KEYS))
@@ -106,10 +144,14 @@ def main() -> None:
             and (i.scene, i.im_id, i.obj_id) not in used]
     print(f"{a.workspace}: GT visible boxes; medians per object "
           f"(corr_px: predicted correspondences reprojected with the GT pose)")
-    print_table(f"synthetic, held back from training ({export})",
-                diagnose(model, export, subsample(val, a.max), syms))
-    print_table(f"real, {a.dataset.name} {a.split} (images trained on left out)",
-                diagnose(model, a.dataset, subsample(real, a.max), syms))
+    for label, root, items in ((f"synthetic, held back from training ({export})", export,
+                                subsample(val, a.max)),
+                               (f"real, {a.dataset.name} {a.split} (images trained on left out)",
+                                a.dataset, subsample(real, a.max))):
+        rows = instance_rows(model, root, items, syms)
+        print_table(label, per_object(rows))
+        print_table(f"{label}: by BOP's visible fraction, all objects (mean: over the bins)",
+                    by_visibility(rows, visible_fractions(root, items)), "visible")
 
 
 if __name__ == "__main__":
