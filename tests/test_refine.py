@@ -180,6 +180,39 @@ def test_held_depth_keeps_the_start_depth_and_recovers_the_rest(recon_ws, exampl
     assert out.t[2] == pytest.approx(far[2], abs=1e-12)
 
 
+def test_with_the_depth_held_every_start_takes_the_networks_depth_along_its_ray():
+    """eval --model --refine's starts (`refine_hypotheses`): Patch-PnP's pose and
+    PnP-RANSAC's on the reading's correspondences; with the depth held, RANSAC's start is moved
+    along its ray to Patch-PnP's t_z (its projected centre kept), without it both are as
+    solved."""
+    from sgpose_cli.geometry.camera import project_centre
+    from sgpose_cli.pipeline.eval_model import refine_hypotheses
+    rng = np.random.default_rng(3)
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+    R1, t1 = axis_angle_matrix(0.37, np.array([0.3, -0.2, 0.1])), np.array([0.03, -0.02, 0.8])
+    xyz = rng.uniform(-0.05, 0.05, (32, 32, 3))           # exact correspondences of (R1, t1)
+    cam = xyz.reshape(-1, 3) @ R1.T + t1
+    uv = (cam @ K.T)[:, :2] / cam[:, 2:]
+    t_pnp = np.array([0.025, -0.015, 0.86])               # the network's own pose: 60 mm deeper
+    f = {"vis": np.ones((32, 32)), "xyz": xyz, "uv": uv.reshape(32, 32, 2), "R": np.eye(3),
+         "t": t_pnp}
+    e = {"R": np.eye(3), "t": t_pnp * 1000.0, "roi": f}
+    free = refine_hypotheses(e, K, "patch-pnp", hold_depth=False)
+    held = refine_hypotheses(e, K, "patch-pnp", hold_depth=True)
+    assert len(free) == len(held) == 2
+    np.testing.assert_allclose(free[0][1], t_pnp)
+    np.testing.assert_allclose(free[1][0], R1, atol=1e-6)
+    np.testing.assert_allclose(free[1][1], t1, atol=1e-6)
+    np.testing.assert_allclose(held[0][1], t_pnp)
+    np.testing.assert_allclose(held[1][0], free[1][0])
+    assert held[1][1][2] == pytest.approx(t_pnp[2])
+    np.testing.assert_allclose(project_centre(K, held[1][1]), project_centre(K, t1), atol=1e-6)
+    # solver ransac: RANSAC's pose first, Patch-PnP's second, both at Patch-PnP's depth
+    e_r = {"R": R1, "t": t1 * 1000.0, "roi": f}
+    held_r = refine_hypotheses(e_r, K, "ransac", hold_depth=True)
+    assert [h[1][2] for h in held_r] == pytest.approx([t_pnp[2], t_pnp[2]])
+
+
 def test_a_narrow_turn_prior_keeps_the_rotation_and_recovers_the_shift(recon_ws, example_root):
     """turn_prior_px (our network's masks, `net_mask_turn_px`): the rotation stays near the
     start's while the lateral shift is still recovered; with the usual prior the same start

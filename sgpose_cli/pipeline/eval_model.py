@@ -63,21 +63,39 @@ class ImageEstimates:
     times: list[float] = field(default_factory=list)
 
 
-def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray, o: int,
-                    solver: str) -> None:
-    """Refine one estimate in place with the network's own masks, from its pose and the other
-    solver's (R, t mm; the seconds added to time_s)."""
-    from sgpose_cli.pose.infer import image_masks, ransac_pose
-    from sgpose_cli.refine.pose import refine_pose
-    from sgpose_cli.refine.rgb import Observation, mask_trust
+def refine_hypotheses(e: dict, K: np.ndarray, solver: str, hold_depth: bool
+                      ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The starts (R, t m) of an estimate's refinement: its pose, then the other solver's.
+    With the depth held, each is moved along its own ray (its projected centre kept) to the
+    network's depth, Patch-PnP's SITE t_z: the refiner cannot move the depth then, so a start
+    keeps the one it brings, and EPnP-RANSAC's depth from a small object's correspondences is
+    the poorer (on LM-O the render-and-compare cost picked RANSAC's start for 34 of 123
+    instances, at a median depth error of 76 against Patch-PnP's 50 mm)."""
+    from sgpose_cli.pose.infer import ransac_pose
 
     f = e["roi"]
-    hyps = [(e["R"], e["t"] / 1000.0)]
+    hyps = [(e["R"], np.asarray(e["t"], float).ravel() / 1000.0)]
     alt = ransac_pose(f, K) if solver == "patch-pnp" else (f["R"], f["t"])
     if alt is not None:
         hyps.append((alt[0], np.asarray(alt[1], float).ravel()))
-    vis, full = image_masks(f, *img_f.shape[:2])
-    obs = Observation(img_f, K, vis, full, **mask_trust(refiner.cfg, "network"))
+    if not hold_depth:
+        return hyps
+    z = float(np.asarray(f["t"], float).ravel()[2])
+    return [(R, t * (z / t[2])) for R, t in hyps if t[2] > 0] or hyps[:1]
+
+
+def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray, o: int,
+                    solver: str) -> None:
+    """Refine one estimate in place with the network's own masks, from its pose and the other
+    solver's (`refine_hypotheses`; R, t mm; the seconds added to time_s)."""
+    from sgpose_cli.pose.infer import image_masks
+    from sgpose_cli.refine.pose import refine_pose
+    from sgpose_cli.refine.rgb import Observation, mask_trust
+
+    trust = mask_trust(refiner.cfg, "network")
+    hyps = refine_hypotheses(e, K, solver, trust["hold_depth"])
+    vis, full = image_masks(e["roi"], *img_f.shape[:2])
+    obs = Observation(img_f, K, vis, full, **trust)
     r = refine_pose(refiner.objects[o], obs, hyps, refiner.cfg)
     e["R"], e["t"], e["time_s"] = r.R, r.t * 1000.0, e["time_s"] + r.seconds
 
