@@ -76,24 +76,12 @@ def per_object(rows: list) -> dict[int, dict]:
     return {o: medians(rs) for o, rs in by.items()}
 
 
-def visible_fractions(root: Path, items: list) -> dict[tuple, float]:
-    """BOP's stored visib_fract of each instance, by (split, scene, im_id, gt_id)."""
-    ds, out = io.BopDataset(root), {}
-    for split, scene in sorted({(i.split, i.scene) for i in items}):
-        info = io.load_scene_gt_info(ds.scene_dir(split, scene) / "scene_gt_info.json")
-        for im, insts in info.items():
-            for k, e in enumerate(insts):
-                out[(split, scene, im, k)] = float(e["visib_fract"])
-    return out
-
-
-def by_visibility(rows: list, fract: dict[tuple, float]) -> dict[str, dict]:
+def by_visibility(rows: list) -> dict[str, dict]:
     """The medians of the instances in each visible-fraction bin, all objects together: the
     occluded instances are where the real depth error is largest."""
     out = {}
     for lo, hi in VISIB_BINS:
-        rs = [r for it, r in rows
-              if lo <= fract[(it.split, it.scene, it.im_id, it.gt_id)] < hi]
+        rs = [r for it, r in rows if lo <= it.visib_fract < hi]
         out[f"{lo:.1f}-{min(hi, 1.0):.1f}"] = medians(rs)
     return out
 
@@ -151,7 +139,7 @@ def main() -> None:
         rows = instance_rows(model, root, items, syms)
         print_table(label, per_object(rows))
         print_table(f"{label}: by BOP's visible fraction, all objects (mean: over the bins)",
-                    by_visibility(rows, visible_fractions(root, items)), "visible")
+                    by_visibility(rows), "visible")
 
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ class Instance:
     K: np.ndarray          # (3,3)
     bbox_obj: np.ndarray   # x, y, w, h (amodal)
     bbox_visib: np.ndarray  # x, y, w, h of the visible mask (the oracle box at test)
+    visib_fract: float      # BOP's stored visible fraction
 
 
 @dataclass
@@ -131,7 +132,8 @@ def index_instances(root: Path, splits: list[str], obj_ids: list[int] | None = N
                                         g["cam_R_m2c"], g["cam_t_m2c"].reshape(3) / 1000.0,
                                         cams[im_id]["cam_K"],
                                         np.asarray(e["bbox_obj"], float),
-                                        np.asarray(e["bbox_visib"], float)))
+                                        np.asarray(e["bbox_visib"], float),
+                                        float(e["visib_fract"])))
     return out
 
 
@@ -267,6 +269,12 @@ class ImageWindow:
             y1 <= self.y0 + self.rgb.shape[0]
 
 
+def _union(a: tuple[int, int, int, int], b: tuple[int, int, int, int]
+           ) -> tuple[int, int, int, int]:
+    """The (x0, y0, x1, y1) window holding both windows a and b."""
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+
 class RoiDataset:
     """ROI samples of an export's instances; `sample(i, rng)` gives one, augmented when rng is
     given (training) and plain at test."""
@@ -310,13 +318,12 @@ class RoiDataset:
         it, ds = self.items[i], self.bop
         img8 = io.read_image(ds.rgb_path(it.split, it.scene, it.im_id))
         h, w = img8.shape[:2]
-        x0, y0, x1, y1 = pg.roi_bound(clip_xywh(it.bbox_obj, w, h), (w, h))
+        bound = pg.roi_bound(clip_xywh(it.bbox_obj, w, h), (w, h))
         if self.visib_box > 0:         # the visible box's ROIs too: the part it can see
-            a = pg.roi_bound(clip_xywh(it.bbox_visib, w, h), (w, h))
-            x0, y0, x1, y1 = min(x0, a[0]), min(y0, a[1]), max(x1, a[2]), max(y1, a[3])
+            bound = _union(bound, pg.roi_bound(clip_xywh(it.bbox_visib, w, h), (w, h)))
         if need is not None:           # never reached with roi_box's draws: a safe fallback
-            x0, y0, x1, y1 = min(x0, need[0]), min(y0, need[1]), max(x1, need[2]), \
-                max(y1, need[3])
+            bound = _union(bound, need)
+        x0, y0, x1, y1 = bound
         win = (slice(y0, y1), slice(x0, x1))
         out = ImageWindow(x0, y0, w, h, img8[win].copy(),
                           io.read_mask(ds.mask_path(it.split, it.scene, it.im_id, it.gt_id,
