@@ -213,6 +213,40 @@ def test_with_the_depth_held_every_start_takes_the_networks_depth_along_its_ray(
     assert [h[1][2] for h in held_r] == pytest.approx([t_pnp[2], t_pnp[2]])
 
 
+def test_an_estimate_its_network_masks_call_occluded_is_left_as_it_is(monkeypatch):
+    """eval --model --refine refines an estimate only where its predicted visible mask holds
+    `net_mask_min_visible` of its predicted full mask; the others keep pose and time."""
+    from types import SimpleNamespace
+
+    import sgpose_cli.pose.infer as infer
+    import sgpose_cli.refine.pose as rpose
+    from sgpose_cli.pipeline.eval_model import refine_estimate
+    from sgpose_cli.refine.rgb import refine_with_network_masks
+
+    calls = []
+    monkeypatch.setattr(infer, "ransac_pose", lambda f, K: None)
+    monkeypatch.setattr(rpose, "refine_pose", lambda s, obs, hyps, cfg: calls.append(hyps) or
+                        SimpleNamespace(R=np.eye(3), t=np.array([0.0, 0, 0.7]), seconds=0.5))
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+    full = np.zeros((32, 32), np.float32)
+    full[8:24, 8:24] = 1.0
+    img = np.zeros((480, 640, 3), np.float32)
+    refiner = SimpleNamespace(cfg=RefineConfig(), objects={1: None})
+    for rows, refined in ((16, True), (14, False)):        # 16/16 and 14/16 of the rows
+        vis = full.copy()
+        vis[8 + rows:24] = 0.0
+        f = {"vis": vis, "full": full, "center": np.array([320.0, 240.0]), "scale": 100.0,
+             "R": np.eye(3), "t": np.array([0.0, 0, 0.8])}
+        e = {"R": np.eye(3), "t": np.array([0.0, 0, 800.0]), "roi": f, "time_s": 0.1}
+        vi, fu = infer.image_masks(f, 480, 640)
+        assert refine_with_network_masks(RefineConfig(), vi, fu) is refined
+        assert refine_with_network_masks(RefineConfig(net_mask_min_visible=0.0), vi, fu)
+        refine_estimate(refiner, e, img, K, 1, "patch-pnp")
+        assert e["t"][2] == (700.0 if refined else 800.0)
+        assert e["time_s"] == pytest.approx(0.6 if refined else 0.1)
+    assert len(calls) == 1
+
+
 def test_a_narrow_turn_prior_keeps_the_rotation_and_recovers_the_shift(recon_ws, example_root):
     """turn_prior_px (our network's masks, `net_mask_turn_px`): the rotation stays near the
     start's while the lateral shift is still recovered; with the usual prior the same start

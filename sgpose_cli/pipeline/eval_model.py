@@ -87,14 +87,17 @@ def refine_hypotheses(e: dict, K: np.ndarray, solver: str, hold_depth: bool
 def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray, o: int,
                     solver: str) -> None:
     """Refine one estimate in place with the network's own masks, from its pose and the other
-    solver's (`refine_hypotheses`; R, t mm; the seconds added to time_s)."""
+    solver's (`refine_hypotheses`; R, t mm; the seconds added to time_s); one whose masks say
+    it is occluded (`net_mask_min_visible`) is left as it is."""
     from sgpose_cli.pose.infer import image_masks
     from sgpose_cli.refine.pose import refine_pose
-    from sgpose_cli.refine.rgb import Observation, mask_trust
+    from sgpose_cli.refine.rgb import Observation, mask_trust, refine_with_network_masks
 
+    vis, full = image_masks(e["roi"], *img_f.shape[:2])
+    if not refine_with_network_masks(refiner.cfg, vis, full):
+        return
     trust = mask_trust(refiner.cfg, "network")
     hyps = refine_hypotheses(e, K, solver, trust["hold_depth"])
-    vis, full = image_masks(e["roi"], *img_f.shape[:2])
     obs = Observation(img_f, K, vis, full, **trust)
     r = refine_pose(refiner.objects[o], obs, hyps, refiner.cfg)
     e["R"], e["t"], e["time_s"] = r.R, r.t * 1000.0, e["time_s"] + r.seconds

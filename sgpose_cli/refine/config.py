@@ -76,6 +76,15 @@ class RefineConfig:
     with the 2,000-iteration network, 2 px kept 0.93 of exact poses (0.70 with 0) and brought
     back 0.43 from 10 deg / 30 mm (0.27), but took `eval --model --refine` from ADD(S)-0.1d
     0.087 to 0.054 (Proj@5px 0.197 to 0.107), hence the default."""
+    net_mask_min_visible: float = 0.9
+    """With our network's masks, an estimate is refined only where its predicted visible mask
+    holds at least this share of its predicted full mask (summed probabilities); the others
+    keep the network's pose. Under occlusion its masks turn a pose away: on LM-O (the
+    front-occluder lite network, 471 real instances) refinement raised the median rotation
+    error of the instances below 0.7 visible (per object and visibility bin) from 30-66 to
+    43-96 deg, and lowered it above 0.9 visible (13-16 to 8-14 deg). At 0.9 (74 % refined)
+    ADD(S)-0.1d 0.084 > 0.089, Proj@5px 0.283 > 0.292, MSSD 0.221 > 0.232, MSPD 0.521 > 0.557
+    against refining all (docs/refine.md); 0 refines all."""
     net_mask_colour: bool = True
     """With our network's masks, fuse each with the colour posterior of the image (`region.fuse`,
     the product of their odds: where the network is unsure, the colours decide, where the
@@ -162,6 +171,7 @@ class RefineConfig:
                  ("occluded_weight", self.occluded_weight >= 0, ">= 0"),
                  ("robust_px", self.robust_px > 0, "> 0"), ("prior_px", self.prior_px > 0, "> 0"),
                  ("net_mask_turn_px", self.net_mask_turn_px >= 0, ">= 0"),
+                 ("net_mask_min_visible", 0 <= self.net_mask_min_visible <= 1, "in [0, 1]"),
                  ("depth_weight", self.depth_weight >= 0, ">= 0"),
                  ("depth_robust_mm", self.depth_robust_mm > 0, "> 0"),
                  ("nomask_prior_px", self.nomask_prior_px > 0, "> 0"),

@@ -96,6 +96,12 @@ def mask_trust(cfg: RefineConfig, source: str) -> dict:
             "colour_fuse": cfg.net_mask_colour and cfg.colour_bins > 0}
 
 
+def refine_with_network_masks(cfg: RefineConfig, visib: np.ndarray, full: np.ndarray) -> bool:
+    """Whether an estimate with our network's visible and full mask probabilities (H,W) is
+    refined: its visible mask holds at least `net_mask_min_visible` of its full mask."""
+    return float(visib.sum()) >= cfg.net_mask_min_visible * float(full.sum())
+
+
 @dataclass
 class RoiFrame:
     """One level's ROI: centre (2,) and side `scale` (px) in the image, `size` px rendered,
