@@ -249,3 +249,29 @@ def test_sphere_and_split_layouts(run_cli, recon_ws, example_root, tmp_path):
         mug = [g for g in src[im] if g["obj_id"] == 1][0]
         assert np.allclose(ours[k][0]["cam_t_m2c"], mug["cam_t_m2c"], atol=1e-6)
         assert np.allclose(ours[k][0]["cam_R_m2c"], mug["cam_R_m2c"], atol=1e-6)
+
+
+def test_view_viewpoints_show_each_object_from_its_views_azimuths(run_cli, recon_ws, tmp_path,
+                                                                  monkeypatch):
+    """viewpoints = views, no jitter: in every instance's model frame the camera stands at
+    the azimuth of one of that object's selected views (the poses as written, in mm)."""
+    from sgpose_cli.generate.layout import view_range
+    from sgpose_cli.views.views_file import load_views, views_path
+
+    ws = _copy(recon_ws, tmp_path)
+    monkeypatch.setenv("SGPOSE_RENDER_OCCLUDED_VIEWPOINTS", "views")
+    monkeypatch.setenv("SGPOSE_RENDER_OCCLUDED_VIEW_JITTER_DEG", "0")
+    res = run_cli("-w", ws, "render-occluded", "--obj", "mug,block", "--n", "3", "--split",
+                  "train_views")
+    assert res.code == 0, res.err
+    az = {o: view_range(load_views(views_path(ws, o))).dirs[:, 1] for o in (1, 2)}
+    gt = io.load_scene_gt(ws / "train_views/000000/scene_gt.json")
+    for insts in gt.values():
+        for g in insts:
+            c = -g["cam_R_m2c"].T @ g["cam_t_m2c"].ravel()
+            off = np.angle(np.exp(1j * (np.arctan2(c[1], c[0]) - az[g["obj_id"]])))
+            assert np.min(np.abs(off)) < 1e-4
+    monkeypatch.setenv("SGPOSE_RENDER_OCCLUDED_VIEWPOINTS", "sides")
+    res = run_cli("-w", ws, "render-occluded", "--obj", "mug,block", "--n", "3", "--split",
+                  "train_bad")
+    assert res.code == 3 and "VIEWPOINTS" in res.err, res.err

@@ -97,3 +97,42 @@ def test_front_occluders_hide_more_of_the_objects(run_cli, recon_ws, tmp_path, m
         assert len(v) == 16                     # the annotations are the same two per image
         share[n] = float(np.mean(np.asarray(v) < 0.9))
     assert share[3] > share[0] + 0.1, share
+
+
+def _angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to (-pi, pi]."""
+    return np.angle(np.exp(1j * a))
+
+
+def test_view_viewpoints_put_the_camera_where_each_objects_views_saw_it():
+    objs = [_box(1, (0.03, 0.02, 0.04), 0), _box(2, (0.05, 0.03, 0.02), 1)]
+    vr = layout.ViewRange((0.6, 0.9), (np.radians(20), np.radians(60)), (0.0, 2 * np.pi))
+    views = [np.radians([[25.0, 30.0], [35.0, 60.0]]),          # (elevation, azimuth)
+             np.radians([[40.0, -100.0], [50.0, -80.0], [45.0, -90.0]])]
+    all_el = np.concatenate([v[:, 0] for v in views])
+    for seed in range(30):
+        spec = layout.tabletop(objs, vr, K, 640, 480, np.random.default_rng(seed), 1,
+                               views=views, jitter=0.0)
+        axis = spec.R_w2c.T @ np.array([0.0, 0, 1])            # optical axis, world frame
+        assert np.min(np.abs(np.arcsin(-axis[2]) - all_el)) < 1e-9
+        for (o, R, t), v in zip(spec.instances, views):
+            c = -R.T @ t                                        # camera centre, model frame
+            assert np.min(np.abs(_angle(np.arctan2(c[1], c[0]) - v[:, 1]))) < 1e-9
+    # moved by the jitter: within a few of its standard deviations of a view, not beyond
+    off = []
+    for seed in range(100):
+        spec = layout.tabletop(objs, vr, K, 640, 480, np.random.default_rng(seed), 1,
+                               views=views, jitter=np.radians(10))
+        o, R, t = spec.instances[0]
+        c = -R.T @ t
+        off.append(np.min(np.abs(_angle(np.arctan2(c[1], c[0]) - views[0][:, 1]))))
+    assert 2 < np.degrees(np.median(off)) < 12 and np.degrees(max(off)) < 45
+
+
+def test_view_range_holds_each_views_direction():
+    R = np.eye(3)
+    doc = {"selected": [{"cam_R_m2c": R.ravel().tolist(),
+                         "cam_t_m2c": (-R @ np.array(c) * 1000).tolist()}
+                        for c in ([0.5, 0.0, 0.5], [0.0, -0.7, 0.0])]}
+    vr = layout.view_range(doc)
+    assert np.allclose(np.degrees(vr.dirs), [[45.0, 0.0], [0.0, -90.0]])

@@ -32,6 +32,13 @@ class GenerateConfig:
     """More procedural occluders per tabletop image, each just in front of a random annotated
     object as the camera sees it (LM-O's test objects are mostly partly hidden: 58 % below
     0.9 visible, against 12 % of the tabletop instances without these)."""
+    viewpoints: str = "all"
+    """Tabletop: all (each object at any yaw, the camera at any elevation of the views' range)
+    or views (the camera's elevation and each object's azimuth from one of that object's own
+    views, moved by view_jitter_deg): the renders show the sides the views saw, where the object
+    Gaussian was fitted, and in the proportions the views show them."""
+    view_jitter_deg: float = 10.0
+    """With viewpoints = views: the standard deviation of the move from a view (degrees)."""
     front_prob: float = 1.0
     """Share of tabletop images that get the front_occluders (the others none): with 3 at
     0.25, 79 % of the LM-O objects' instances are at least 0.9 visible (docs/generate.md)."""
@@ -64,6 +71,8 @@ class GenerateConfig:
                  ("jpg_quality", 1 <= self.jpg_quality <= 100, "1 to 100"),
                  ("distractors", self.distractors >= 0, ">= 0"),
                  ("front_occluders", self.front_occluders >= 0, ">= 0"),
+                 ("viewpoints", self.viewpoints in ("all", "views"), "all or views"),
+                 ("view_jitter_deg", 0 <= self.view_jitter_deg <= 90, "in [0, 90]"),
                  ("front_prob", 0 <= self.front_prob <= 1, "in [0, 1]"),
                  ("light_jitter", 0 <= self.light_jitter < 1, "in [0, 1)"),
                  ("noise_sigma", self.noise_sigma >= 0, ">= 0"),

@@ -3,7 +3,8 @@
 - tabletop: the objects stand on a plane (model +Z up, resting on their lowest opaque centres),
   random yaw, footprint circles from their own surfel clouds kept apart (no interpenetration);
   cameras over the upper hemisphere at the distances and elevations of the given views, looking
-  at the group, so nearer objects hide farther ones as in LM-O.
+  at the group, so nearer objects hide farther ones as in LM-O. With the views' directions
+  given, each object is turned so that the camera sees it from near one of its own views.
 - sphere: one object per image, viewpoints over the part of the viewing sphere the given views
   cover (their elevation and azimuth ranges, widened by a margin) and any in-plane rotation,
   the object off the image centre (the paper's individual-object renders).
@@ -34,6 +35,7 @@ class ViewRange:
     dist: tuple[float, float]
     elev: tuple[float, float]
     azim: tuple[float, float]      # a counter-clockwise arc from azim[0] to azim[1]
+    dirs: np.ndarray | None = None  # (n,2) elevation, azimuth of each view (rad, model frame)
 
 
 @dataclass
@@ -68,8 +70,9 @@ def view_range(doc: dict) -> ViewRange:
     C = np.array(C)
     d = np.linalg.norm(C, axis=1)
     el = np.arcsin(np.clip(C[:, 2] / d, -1, 1))
+    az = np.arctan2(C[:, 1], C[:, 0])
     return ViewRange((float(d.min()), float(d.max())), (float(el.min()), float(el.max())),
-                     _arc(np.arctan2(C[:, 1], C[:, 0])))
+                     _arc(az), np.stack([el, az], 1))
 
 
 def merged(ranges: list[ViewRange]) -> ViewRange:
@@ -102,13 +105,23 @@ def place_on_table(footprints: list[float], rng: np.random.Generator, spread: fl
         spread *= 1.1
 
 
+def near_view(dirs: np.ndarray, rng: np.random.Generator, jitter: float) -> tuple[float, float]:
+    """(elevation, azimuth) rad of one of dirs ((n,2), rad), each moved by N(0, jitter rad)."""
+    el, az = dirs[int(rng.integers(len(dirs)))]
+    return float(el + rng.normal(0, jitter)), float(az + rng.normal(0, jitter))
+
+
 def tabletop(objs: list[ObjectGaussian], vr: ViewRange, K: np.ndarray, width: int,
              height: int, rng: np.random.Generator, n_distractors: int = 0,
-             elev_min_deg: float = 10.0, n_front: int = 0, front_prob: float = 1.0
-             ) -> SceneSpec:
+             elev_min_deg: float = 10.0, n_front: int = 0, front_prob: float = 1.0,
+             views: list[np.ndarray] | None = None, jitter: float = 0.0) -> SceneSpec:
     """A tabletop scene of every object in `objs` (and distractors) and a camera over it;
     with probability front_prob, up to n_front more distractors float between a random
-    object and the camera (`front_of`; one that finds no free place is left out)."""
+    object and the camera (`front_of`; one that finds no free place is left out). With
+    `views` (per object of objs, its views' (n,2) elevations and azimuths, rad, model frame),
+    the camera's elevation is one of a random object's views' and each object is turned
+    about +Z so that the camera's azimuth in its frame is one of its own views', each moved
+    by N(0, jitter rad): the renders stay where the object Gaussians were fitted."""
     size = float(np.median([o.diameter for o in objs]))
     ds = [distractor(rng, size * rng.uniform(0.6, 1.2)) for _ in range(n_distractors)]
     fps = [o.footprint for o in objs] + [d.footprint for d in ds]
@@ -119,12 +132,21 @@ def tabletop(objs: list[ObjectGaussian], vr: ViewRange, K: np.ndarray, width: in
         world.append((_rz(rng.uniform(0, 2 * np.pi)), np.array([p[0], p[1], o.rest_z])))
     target = np.array([*xy[:len(objs)].mean(0), 0.5 * size]) + rng.normal(0, 0.1 * size, 3)
     dist = rng.uniform(*vr.dist)
-    lo = max(vr.elev[0], np.radians(elev_min_deg))
-    elev = rng.uniform(lo, max(lo, min(vr.elev[1], np.radians(85))))
+    lo, hi = np.radians(elev_min_deg), np.radians(85)
+    if views is None:
+        lo = max(vr.elev[0], lo)
+        elev = rng.uniform(lo, max(lo, min(vr.elev[1], hi)))
+    else:
+        elev = float(np.clip(near_view(views[int(rng.integers(len(objs)))], rng, jitter)[0],
+                             lo, hi))
     az = rng.uniform(0, 2 * np.pi)
     centre = target + dist * np.array([np.cos(elev) * np.cos(az), np.cos(elev) * np.sin(az),
                                        np.sin(elev)])
     Rc, tc = camera_looking_at(centre, target, UP, rng.normal(0, np.radians(5)))
+    for i, dirs in enumerate(views or []):
+        # in the object's frame the camera's azimuth is the world's less the object's yaw
+        d = centre - world[i][1]
+        world[i] = (_rz(np.arctan2(d[1], d[0]) - near_view(dirs, rng, jitter)[1]), world[i][1])
     if n_front and front_prob < 1 and rng.random() >= front_prob:
         n_front = 0
     balls = [(tw + Rw @ g.opaque.mean(0), g.diameter / 2) for g, (Rw, tw) in

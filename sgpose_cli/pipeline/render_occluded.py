@@ -67,9 +67,12 @@ class SceneSource:
         if cfg.layout == "sphere":
             o = objs[index % len(objs)]
             return layout.sphere(o, self.ranges[o.obj_id], self.K, self.w, self.h, rng)
+        views = ([self.ranges[o.obj_id].dirs for o in objs] if cfg.viewpoints == "views"
+                 else None)
         return layout.tabletop(objs, layout.merged(list(self.ranges.values())), self.K, self.w,
                                self.h, rng, cfg.distractors, n_front=cfg.front_occluders,
-                               front_prob=cfg.front_prob)
+                               front_prob=cfg.front_prob, views=views,
+                               jitter=math.radians(cfg.view_jitter_deg))
 
     def background(self, rng: np.random.Generator, width: int, height: int
                    ) -> tuple[np.ndarray, tuple | None]:
