@@ -29,6 +29,9 @@ from sgpose_cli.cli.common import (AppContext, ProgressBars, echo_info, explicit
                    "reconstruction views around their annotated objects, for a view_bg_ratio "
                    "share of the images (a folder named views: give its absolute path) "
                    "[default: procedural].")
+@click.option("--viewpoints", type=click.Choice(["views", "all"]), default=None,
+              help="tabletop: views: each object seen from near one of its own views "
+                   "[default]; all: from every side.")
 @click.option("--distractors", type=click.IntRange(0), default=None,
               help="Procedural occluder shapes per tabletop image [default: 1].")
 @click.option("--chunk-size", type=click.IntRange(1), default=None,

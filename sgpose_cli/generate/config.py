@@ -32,11 +32,13 @@ class GenerateConfig:
     """More procedural occluders per tabletop image, each just in front of a random annotated
     object as the camera sees it (LM-O's test objects are mostly partly hidden: 58 % below
     0.9 visible, against 12 % of the tabletop instances without these)."""
-    viewpoints: str = "all"
-    """Tabletop: all (each object at any yaw, the camera at any elevation of the views' range)
-    or views (the camera's elevation and each object's azimuth from one of that object's own
-    views, moved by view_jitter_deg): the renders show the sides the views saw, where the object
-    Gaussian was fitted, and in the proportions the views show them."""
+    viewpoints: str = "views"
+    """Tabletop: views (the camera's elevation and each object's azimuth from one of that
+    object's own views, moved by view_jitter_deg: the renders show the sides the views saw,
+    where the object Gaussian was fitted) or all (each object at any yaw, the camera at any
+    elevation of the views' range). On LM-O, whose views and test images see each object
+    from one side, views took the lite network from ADD(S)-0.1d 0.087 to 0.147 and MSPD from
+    0.535 to 0.678 (docs/pose.md)."""
     view_jitter_deg: float = 10.0
     """With viewpoints = views: the standard deviation of the move from a view (degrees)."""
     front_prob: float = 1.0
