@@ -23,22 +23,17 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sgpose_cli.bop import io
+from sgpose_cli.geometry.camera import camera_directions
 
 
-def camera_directions(split_dir: Path, obj_id: int) -> np.ndarray:
+def split_directions(split_dir: Path, obj_id: int) -> np.ndarray:
     """(n,2) elevation and azimuth (rad) of the camera centre in the model frame, per
     instance of obj_id in every scene of split_dir."""
-    out = []
-    for gt_path in sorted(split_dir.glob("*/scene_gt.json")):
-        for insts in io.load_scene_gt(gt_path).values():
-            for g in insts:
-                if g["obj_id"] != obj_id:
-                    continue
-                R = np.asarray(g["cam_R_m2c"], float).reshape(3, 3)
-                c = -R.T @ np.asarray(g["cam_t_m2c"], float).reshape(3)
-                c /= np.linalg.norm(c)
-                out.append((np.arcsin(np.clip(c[2], -1, 1)), np.arctan2(c[1], c[0])))
-    return np.array(out).reshape(-1, 2)
+    poses = [(g["cam_R_m2c"], g["cam_t_m2c"])
+             for gt_path in sorted(split_dir.glob("*/scene_gt.json"))
+             for insts in io.load_scene_gt(gt_path).values()
+             for g in insts if g["obj_id"] == obj_id]
+    return camera_directions(poses)[:, 1:]
 
 
 def arc_holding(az: np.ndarray, share: float = 0.9) -> float:
@@ -60,7 +55,7 @@ def main() -> None:
           "   share per 60-deg azimuth sector from -180")
     for o in [int(x) for x in a.obj.split(",")]:
         for name, d in splits:
-            v = camera_directions(Path(d), o)
+            v = split_directions(Path(d), o)
             if not len(v):
                 continue
             el = np.degrees(np.percentile(v[:, 0], [10, 50, 90]))

@@ -22,6 +22,7 @@ import numpy as np
 from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.generate.distractors import distractor
+from sgpose_cli.geometry.camera import camera_directions
 from sgpose_cli.geometry.rotations import camera_looking_at, random_rotation
 from sgpose_cli.splat.object_gaussian import ObjectGaussian
 
@@ -62,15 +63,9 @@ def _arc(az: np.ndarray) -> tuple[float, float]:
 
 def view_range(doc: dict) -> ViewRange:
     """The ViewRange of a views file's selected views."""
-    C = []
-    for r in doc["selected"]:
-        R = np.asarray(r["cam_R_m2c"], float).reshape(3, 3)
-        t = np.asarray(r["cam_t_m2c"], float).reshape(3) / 1000.0
-        C.append(-R.T @ t)
-    C = np.array(C)
-    d = np.linalg.norm(C, axis=1)
-    el = np.arcsin(np.clip(C[:, 2] / d, -1, 1))
-    az = np.arctan2(C[:, 1], C[:, 0])
+    d, el, az = camera_directions(
+        [(r["cam_R_m2c"], np.asarray(r["cam_t_m2c"], float) / 1000.0)
+         for r in doc["selected"]]).T
     return ViewRange((float(d.min()), float(d.max())), (float(el.min()), float(el.max())),
                      _arc(az), np.stack([el, az], 1))
 
@@ -144,7 +139,9 @@ def tabletop(objs: list[ObjectGaussian], vr: ViewRange, K: np.ndarray, width: in
                                        np.sin(elev)])
     Rc, tc = camera_looking_at(centre, target, UP, rng.normal(0, np.radians(5)))
     for i, dirs in enumerate(views or []):
-        # in the object's frame the camera's azimuth is the world's less the object's yaw
+        # the yaw drawn above is replaced, not skipped, so that the positions, distractors and
+        # camera are those of viewpoints "all" for the same seed; in the object's frame the
+        # camera's azimuth is the world's less the object's yaw
         d = centre - world[i][1]
         world[i] = (_rz(np.arctan2(d[1], d[0]) - near_view(dirs, rng, jitter)[1]), world[i][1])
     if n_front and front_prob < 1 and rng.random() >= front_prob:

@@ -34,6 +34,17 @@ def project_centre(K: np.ndarray, t: np.ndarray) -> np.ndarray:
     return project_cam(np.asarray(t, np.float64).reshape(1, 3), K)[0]
 
 
+def camera_directions(poses: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """(n,3) distance (the unit of t), elevation over the model's XY plane and azimuth (rad;
+    model frame, +Z up) of the camera centre -R^T t of each model-to-camera pose (R (3,3),
+    t (3,))."""
+    C = np.array([-np.asarray(R, float).reshape(3, 3).T @ np.asarray(t, float).reshape(3)
+                  for R, t in poses]).reshape(-1, 3)
+    d = np.linalg.norm(C, axis=1)
+    return np.stack([d, np.arcsin(np.clip(C[:, 2] / d, -1, 1)),
+                     np.arctan2(C[:, 1], C[:, 0])], 1)
+
+
 def nearest_pixels(pts: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int,
                    height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Nearest pixel of each point (N,3) of a width x height image: (ok, u, v, z), where ok
