@@ -10,7 +10,9 @@ posterior (`colour_bins` 0, the former refiner), the baseline of the `none` rows
 run. `--masks network --model WS/pose/NAME`: the
 network's visible and full masks on the perturbed pose's projected box (as `refine --model`,
 the network's depth kept unless `net_mask_depth`, fused with the colour posterior;
-`network-raw` the same masks unfused, `net_mask_colour` false). The baseline in the same run is the
+`network-raw` the same masks unfused, `net_mask_colour` false; an instance whose network
+masks call it occluded, `net_mask_min_visible`, keeps its start as there, and the `gated`
+column gives their share). The baseline in the same run is the
 perturbed pose itself (no refinement); the CAD upper bound refines with surfels sampled on the
 GT meshes (`metrics/cad_surfels.py`, threshold calibrated on the same views) from the same
 starts. Success: ADD(S) < 0.1 d against the
@@ -54,7 +56,8 @@ from sgpose_cli.metrics.pose_error import add, adi
 from sgpose_cli.pipeline.refine import MaskSource, object_surfels
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
-from sgpose_cli.refine.rgb import Observation, mask_trust, projected_box
+from sgpose_cli.refine.rgb import (Observation, Refined, mask_trust, projected_box,
+                                   refine_with_network_masks)
 from sgpose_cli.steps.config import with_values
 from sgpose_cli.views.views_file import load_views, views_path
 
@@ -135,10 +138,15 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                     else:
                         m = (vis.astype(np.float32), full.astype(np.float32)) \
                             if mk == "oracle" else (None, None)
+                    # as refine --model and eval --model --refine: an instance whose network
+                    # masks call it occluded (`net_mask_min_visible`) keeps its start
+                    gated = source == "network" and m[0] is not None and \
+                        not refine_with_network_masks(c, *m)
                     obs = Observation(img, K, *m, depth, **mask_trust(c, source))
                     if mk == "network" and si == 0 and len(sheet) < 6 and src == "gaussian":
                         sheet.append(mask_panels(s[o], obs, R_g, t_g, full, cfg))
-                    r = refine_pose(s[o], obs, [(R0, t0)], c, use_depth=dm == "on")
+                    r = Refined(R0, t0, float("nan")) if gated else \
+                        refine_pose(s[o], obs, [(R0, t0)], c, use_depth=dm == "on")
                     ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
                                  o in SYMMETRIC)
                     if not ok and mk == "oracle" and len(failures) < 6:
@@ -149,8 +157,8 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                                  "after": ok,
                                  "rot": float(geodesic_deg(r.R, R_g)),
                                  "mm": float(np.linalg.norm(r.t - t_g) * 1000),
-                                 "ms": r.seconds * 1000, "visib": scene.gt_info[im][k]
-                                 ["visib_fract"]})
+                                 "ms": r.seconds * 1000, "gated": gated,
+                                 "visib": scene.gt_info[im][k]["visib_fract"]})
         print(f"  obj {o}: {len(items)} instances done", flush=True)
     if sheet:
         from sgpose_cli.figures import save_grid
@@ -212,7 +220,7 @@ def table(rows: list[dict], names: dict[int, str]) -> None:
     objs = sorted({r["obj"] for r in rows})
     print(f"\n{'source':<9}{'masks':<12}{'depth':<6}{'start':<16}" +
           "".join(f"{names[o]:>14}" for o in objs) + f"{'mean':>14}{'rot med':>9}{'mm med':>8}"
-          f"{'ms':>7}")
+          f"{'ms':>7}{'gated':>7}")
     for src, mk, dm, st in keys:
         sel = [r for r in rows if (r["src"], r["masks"], r["depth"], r["start"]) ==
                (src, mk, dm, st)]
@@ -221,7 +229,8 @@ def table(rows: list[dict], names: dict[int, str]) -> None:
         mean_a = np.mean([np.mean([r["after"] for r in rs]) for rs in per])
         print(f"{src:<9}{mk:<12}{dm:<6}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
               f"{mean_b:>8.2f}>{mean_a:.2f}{np.median([r['rot'] for r in sel]):>9.1f}"
-              f"{np.median([r['mm'] for r in sel]):>8.1f}{np.median([r['ms'] for r in sel]):>7.0f}")
+              f"{np.median([r['mm'] for r in sel]):>8.1f}{np.median([r['ms'] for r in sel]):>7.0f}"
+              f"{np.mean([r['gated'] for r in sel]):>7.2f}")
 
 
 VISIB_BINS = ((0.3, 0.6), (0.6, 0.9), (0.9, 1.01))

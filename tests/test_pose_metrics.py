@@ -121,6 +121,9 @@ def test_roi_diagnostics_against_known_errors():
     d = roi_diagnostics(f2, gt, K, R_gt, t_gt, syms[:1])
     assert d["mask_iou"] == pytest.approx(0.5) and d["corr_px"] == pytest.approx(5.0)
     assert d["rot_deg"] == pytest.approx(30.0) and d["depth_mm"] == pytest.approx(20.0)
+    assert d["depth_pct"] == pytest.approx(2.5)                         # 20 mm too far at 0.8 m
+    nearer = roi_diagnostics(dict(f, t=t_gt - [0.0, 0.0, 0.04]), gt, K, R_gt, t_gt, syms[:1])
+    assert nearer["depth_pct"] == pytest.approx(-5.0) and nearer["depth_mm"] == pytest.approx(40)
     o = K @ t_gt
     o2 = K @ (t_gt + [0, 0, 0.02])
     assert d["centre_px"] == pytest.approx(np.linalg.norm(o[:2] / o[2] - o2[:2] / o2[2]))

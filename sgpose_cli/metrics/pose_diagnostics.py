@@ -12,7 +12,7 @@ from sgpose_cli.metrics.masks import mask_iou
 from sgpose_cli.pose.geometry import pnp_ransac
 
 DIAGNOSTICS = ("mask_iou", "full_area", "corr_px", "rot_deg", "rot_ransac_deg", "centre_px",
-               "depth_mm")
+               "depth_mm", "depth_pct")
 
 
 def sym_rot_err(R: np.ndarray, R_gt: np.ndarray, syms: np.ndarray) -> float:
@@ -31,7 +31,9 @@ def roi_diagnostics(f: dict, gt_vis: np.ndarray, K: np.ndarray, R_gt: np.ndarray
     distance between each predicted pixel and its predicted model point projected with the GT
     pose, inside both masks; rot_deg (Patch-PnP)
     and rot_ransac_deg (PnP-RANSAC on those correspondences, nan below 6 or without 4 inliers)
-    least over the symmetries; centre_px between the projected translations; depth_mm."""
+    least over the symmetries; centre_px between the projected translations; depth_mm the
+    absolute depth error; depth_pct the signed one in % of the GT depth (+: too far), whose
+    median over instances is a bias, where depth_mm's mixes bias and spread."""
     pred = f["vis"] > 0.5
     both = pred & gt_vis
     n_full = int(gt_full.sum()) if gt_full is not None else 0
@@ -40,7 +42,8 @@ def roi_diagnostics(f: dict, gt_vis: np.ndarray, K: np.ndarray, R_gt: np.ndarray
            "corr_px": float("nan"), "rot_deg": sym_rot_err(f["R"], R_gt, syms),
            "rot_ransac_deg": float("nan"),
            "centre_px": float(np.linalg.norm(project_centre(K, f["t"]) - project_centre(K, t_gt))),
-           "depth_mm": float(abs(f["t"][2] - t_gt[2]) * 1000.0)}
+           "depth_mm": float(abs(f["t"][2] - t_gt[2]) * 1000.0),
+           "depth_pct": float(100.0 * (f["t"][2] - t_gt[2]) / t_gt[2])}
     if both.sum() >= 6:
         xyz, uv = f["xyz"][both], f["uv"][both]
         out["corr_px"] = float(np.median(np.linalg.norm(project_pts(xyz, K, R_gt, t_gt) - uv,
