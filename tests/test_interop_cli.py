@@ -97,6 +97,21 @@ def test_progress_lines_where_there_is_no_terminal(run_cli, example_root, tmp_pa
     assert "reconstruct obj_000001: " not in quiet.err
 
 
+def test_the_eta_reads_the_recent_rate_not_a_slow_start():
+    from sgpose_cli.cli.common import window_rate
+    # 10 units in the first 100 s (a cold start), then 10 units per second
+    pts = [(0.0, 0), (100.0, 10)] + [(100.0 + 5 * k, 10 + 50 * k) for k in range(1, 41)]
+    seen = []
+    for p in pts:
+        seen.append(p)
+        rate = window_rate(seen, window=120.0)
+    assert rate == pytest.approx(10.0)          # the whole run's mean is 1960 / 300 s
+    assert seen[0][0] >= 300.0 - 120.0 - 5.0 and len(seen) <= 26     # the list stays short
+    early = [(0.0, 0), (100.0, 10)]
+    assert window_rate(early, window=120.0) == pytest.approx(0.1)
+    assert window_rate([(3.0, 5)]) == 0.0
+
+
 def test_figures_have_titles_axis_labels_legends_and_unit_bars():
     from sgpose_cli.figures import Panel, crop_box, grid_figure
     from sgpose_cli.recon.report import train_curve_figure

@@ -128,10 +128,27 @@ def make_progress(app: AppContext, as_json: bool) -> Progress:
                     disable=as_json or app.quiet or not app.console.is_terminal)
 
 
+RATE_WINDOW_S = 120.0
+"""Seconds of recent progress that the log lines' ETA is measured over, so that a step's
+first units (cold caches, compilation, other work on the host) do not stretch it for the
+rest of a long run."""
+
+
+def window_rate(points: list[tuple[float, int]], window: float = RATE_WINDOW_S) -> float:
+    """Units per second between the newest of points (time s, units completed; oldest first)
+    and the newest one at least `window` s older (else the oldest); drops the points before
+    that one, in place, so the list stays short. 0 without two points."""
+    while len(points) > 2 and points[1][0] <= points[-1][0] - window:
+        points.pop(0)
+    (t0, c0), (t1, c1) = points[0], points[-1]
+    return (c1 - c0) / (t1 - t0) if t1 > t0 else 0.0
+
+
 class ProgressBars:
     """A pipeline progress callback (task, completed, total, status): one rich bar per task on a
     terminal; elsewhere (CI logs, make, nohup) a log line every SGPOSE_PROGRESS_EVERY seconds
-    (default 5) and at the end, with the ETA. Use as a context manager around the step."""
+    (default 5) and at the end, with the ETA at the rate of the last RATE_WINDOW_S. Use as a
+    context manager around the step."""
 
     def __init__(self, app: AppContext, as_json: bool):
         self.app = app
@@ -139,7 +156,7 @@ class ProgressBars:
         self.lines = not app.console.is_terminal and not app.quiet
         self.every = float(os.environ.get("SGPOSE_PROGRESS_EVERY", "5") or 5)
         self.tasks: dict[str, Any] = {}
-        self.seen: dict[str, tuple[float, int, float]] = {}   # start time, start count, last
+        self.seen: dict[str, tuple[list, float]] = {}  # (time, completed) points, last line
 
     def __call__(self, task: str, completed: int, total: int, status: str) -> None:
         if task not in self.tasks:
@@ -150,11 +167,12 @@ class ProgressBars:
 
     def _line(self, task: str, completed: int, total: int, status: str) -> None:
         now = time.time()
-        t0, c0, last = self.seen.setdefault(task, (now, completed, 0.0))
+        points, last = self.seen.setdefault(task, ([(now, completed)], 0.0))
         if now - last < self.every and completed < total:
             return
-        self.seen[task] = (t0, c0, now)
-        rate = (completed - c0) / max(now - t0, 1e-9)
+        points.append((now, completed))
+        self.seen[task] = (points, now)
+        rate = window_rate(points)
         eta = (total - completed) / rate if rate > 0 else float("nan")
         eta_s = f"ETA {eta // 60:.0f}m{eta % 60:02.0f}s" if eta == eta else "ETA ?"
         self.app.log(f"{task}: {completed}/{total} ({100 * completed / max(total, 1):.0f}%) "
