@@ -167,7 +167,7 @@ class ProgressBars:
 
     def _line(self, task: str, completed: int, total: int, status: str) -> None:
         now = time.time()
-        points, last = self.seen.setdefault(task, ([(now, completed)], 0.0))
+        points, last = self.seen.setdefault(task, ([], 0.0))
         if now - last < self.every and completed < total:
             return
         points.append((now, completed))
