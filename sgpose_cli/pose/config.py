@@ -32,8 +32,8 @@ class PoseConfig:
     """Training iterations (lite's). On LM-O (ape, cat, driller; 3,000 tabletop images, 471
     real instances) 10,000 > 15,000 took ADD(S)-0.1d from 0.149 to 0.174 and the held-back
     synthetic ADD-0.1d from 0.53 to 0.67, where 1,000 > 3,000 images at 10,000 gave 0.147 >
-    0.149: the network is short of iterations, not of images. 88 min on 2 AVX2 cores
-    (docs/pose.md)."""
+    0.149: the gain came with the iterations (1,000 images at 15,000 not measured). 88 min
+    on 2 AVX2 cores (docs/pose.md)."""
     lr: float = 1e-3
     """AdamW learning rate (from scratch)."""
     weight_decay: float = 1e-4
