@@ -2,7 +2,8 @@
 
 Per object: 10 views (`select-views --min-visib 0.9`), `reconstruct --preset cpu`,
 `render-occluded` + `export-bop --include-real --real-scope all` (the views as real training
-images), `train-pose`, `eval --model --oracle-boxes` on the real images no stage trained on.
+images), `train-pose`, `eval --model --oracle-boxes` on the real images no stage trained on,
+with each solver's translation as the network gives it and fitted to the box (`--box-fit`).
 The baseline repeats generation, training and evaluation from surfel models sampled on the GT
 meshes (`metrics/cad_surfels.py`) with the same views, seeds and settings. Prints per object and
 mean ADD(S)-0.1d, Proj@5px, MSSD, MSPD for both sources, the inference time per instance and the
@@ -70,10 +71,12 @@ def pipeline(ws: Path, objs: str, dataset: Path, a, times: dict, label: str) -> 
     times[f"{label} train-pose"] = t["wall_s"]
     docs = {}
     for solver in a.solver.split(","):
-        t = sg(ws, "eval", "--dataset", str(dataset), "--model", str(ws / "pose" / name),
-               "--oracle-boxes", "--solver", solver)
-        times[f"{label} eval --model ({solver})"] = t["wall_s"]
-        docs[solver] = t
+        for fit in ([], ["--box-fit"]):
+            key = solver + (" + box fit" if fit else "")
+            t = sg(ws, "eval", "--dataset", str(dataset), "--model", str(ws / "pose" / name),
+                   "--oracle-boxes", "--solver", solver, *fit)
+            times[f"{label} eval --model ({key})"] = t["wall_s"]
+            docs[key] = t
     return docs
 
 
@@ -129,7 +132,7 @@ def main() -> None:
     cad = cad_workspace(ws, ids, dataset / "models")
     cd = pipeline(cad, names, dataset, a, times, "cad")
     keys = ["add_s_0.1d", "proj_5px", "mssd", "mspd"]
-    for solver in a.solver.split(","):
+    for solver in gs:          # each solver, then the same with its translation box-fitted
         table(objs, dataset, a, solver, gs[solver], cd[solver], keys)
     for k, v in times.items():
         print(f"  {k:<32}{v / 60:>8.1f} min")

@@ -52,6 +52,8 @@ echo "== train-pose: the GDR-Net-style network on the export (tiny preset: a smo
 $SG train-pose --dataset "$WS/bop/example" --preset tiny
 echo "== eval --model: its poses on the real test images (oracle boxes), scored as eval --results"
 $SG eval --dataset "$DS" --model "$WS/pose/example" --oracle-boxes
+echo "== eval --model --box-fit: the same rotations, each translation fitted to its box on the object Gaussian"
+$SG eval --dataset "$DS" --model "$WS/pose/example" --oracle-boxes --box-fit
 echo "== eval --model --refine: the poses of 4 test images refined on the object Gaussians with the network's masks"
 python - "$DS" "$WS/results/demo_targets.json" <<'PY'
 import json, sys

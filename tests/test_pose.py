@@ -104,6 +104,18 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
     kept = json.loads(open(r.json()["targets"]).read())
     assert not any((t["scene_id"], t["im_id"]) == first for t in kept)
     assert len(kept) == len(targets) - n_first
+    # fitted to the boxes with the workspace's object Gaussians (its views calibrate them)
+    r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                "--oracle-boxes", "--box-fit", "--out", tmp_path / "e5", "--json")
+    assert r.code == 0, r.err
+    bf = r.json()["box_fit"]
+    assert "-boxfit_" in r.json()["results"] and set(bf["depth_scale"]) == {"1", "2"}
+    assert 0 <= bf["fitted"] <= r.json()["instances"]
+    assert all(0.8 < v < 1.25 for v in bf["depth_scale"].values())
+    assert doc["box_fit"] is None
+    r = run_cli("-w", ws, "eval", "--dataset", example_root, "--results", doc["results"],
+                "--box-fit")
+    assert r.code == 2 and "--box-fit goes with --model" in r.err
     for solver in ("ransac",):
         r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
                     "--oracle-boxes", "--solver", solver, "--out", tmp_path / "e3", "--json")

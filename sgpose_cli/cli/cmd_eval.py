@@ -33,6 +33,10 @@ from sgpose_cli.cli.common import (AppContext, device_option, split_objs, step_c
 @click.option("--refine", is_flag=True,
               help="With --model: refine each pose on the workspace's object Gaussians with the "
                    "network's masks (render-and-compare, as `sgpose refine`).")
+@click.option("--box-fit", is_flag=True,
+              help="With --model: fit each translation to its box (rotation held) with the "
+                   "workspace's object Gaussians where the network's masks call the object "
+                   "unoccluded; before --refine (docs/refine.md).")
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="Targets file [default: DATASET/test_targets_bop19.json, "
                                  "else every GT instance].")
@@ -46,9 +50,9 @@ from sgpose_cli.cli.common import (AppContext, device_option, split_objs, step_c
 @click.pass_context
 def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path | None,
              model_dir: Path | None, oracle_boxes: bool, detections: Path | None, solver: str,
-             refine: bool, targets_path: Path | None, objs: tuple[str, ...], out: Path | None,
-             device: str | None, force: bool, dry_run: bool, as_json: bool, checksum: bool,
-             wait: bool) -> None:
+             refine: bool, box_fit: bool, targets_path: Path | None, objs: tuple[str, ...],
+             out: Path | None, device: str | None, force: bool, dry_run: bool, as_json: bool,
+             checksum: bool, wait: bool) -> None:
     """Score pose estimates (a results CSV, or a trained model's on the split's real images)
     against the dataset's GT as bop_toolkit does."""
     from sgpose_cli.pipeline.evaluate import run_eval
@@ -60,10 +64,12 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
         raise click.UsageError("give exactly one of --results FILE and --model DIR")
     if refine and model_dir is None:
         raise click.UsageError("--refine goes with --model (for a results CSV: sgpose refine)")
+    if box_fit and model_dir is None:
+        raise click.UsageError("--box-fit goes with --model")
     if model_dir is not None:
         from sgpose_cli.pipeline.eval_model import run_eval_model
         run = run_eval_model(sctx, dataset, model_dir, split, oracle_boxes, detections, solver,
-                             out, refine, targets_path, split_objs(objs), device)
+                             out, refine, targets_path, split_objs(objs), device, box_fit)
     else:
         run = run_eval(sctx, dataset, results_path, split, targets_path, split_objs(objs), out)
     res, doc, label = run.results[0], run.outputs["doc"], run.outputs["labels"]
@@ -80,6 +86,8 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
                    f"instances, {doc['ms_per_instance']} ms each; targets excluded: "
                    f"{doc['excluded_reconstruction_views']} (reconstruction views), "
                    f"{doc['excluded_real_training_images']} (real training images); "
+                   + (f"{doc['box_fit']['fitted']} fitted to their boxes; " if doc["box_fit"]
+                      else "") +
                    f"overlays {doc['overlays']}")
 
 

@@ -5,6 +5,7 @@ bop_toolkit), with the per-instance inference time and a sheet of pose overlays.
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from sgpose_cli.errors import InvalidInputError, UsageError
 from sgpose_cli.geometry.camera import box_iou_xywh, clip_xywh
 from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
 from sgpose_cli.pose.overlays import PoseOverlay, box_corners, overlay_sheet
+from sgpose_cli.refine.box_fit import BoxFitter
 from sgpose_cli.refine.pose import Refiner
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.views.views_file import load_views, views_path
@@ -61,6 +63,7 @@ class ImageEstimates:
     boxes: list[list] = field(default_factory=list)
     targets: list[dict] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
+    box_fitted: int = 0
 
 
 def refine_hypotheses(e: dict, K: np.ndarray, solver: str, hold_depth: bool
@@ -70,7 +73,8 @@ def refine_hypotheses(e: dict, K: np.ndarray, solver: str, hold_depth: bool
     network's depth, Patch-PnP's SITE t_z: the refiner cannot move the depth then, so a start
     keeps the one it brings, and EPnP-RANSAC's depth from a small object's correspondences is
     the poorer (on LM-O the render-and-compare cost picked RANSAC's start for 34 of 123
-    instances, at a median depth error of 76 against Patch-PnP's 50 mm)."""
+    instances, at a median depth error of 76 against Patch-PnP's 50 mm). An estimate fitted to
+    its box (`box_fit_estimate`) holds its fitted depth instead."""
     from sgpose_cli.pose.infer import ransac_pose
 
     f = e["roi"]
@@ -80,8 +84,42 @@ def refine_hypotheses(e: dict, K: np.ndarray, solver: str, hold_depth: bool
         hyps.append((alt[0], np.asarray(alt[1], float).ravel()))
     if not hold_depth:
         return hyps
-    z = float(np.asarray(f["t"], float).ravel()[2])
+    z = float(np.asarray(e["t"] / 1000.0 if e.get("box_fitted") else f["t"], float).ravel()[2])
     return [(R, t * (z / t[2])) for R, t in hyps if t[2] > 0] or hyps[:1]
+
+
+def box_fit_estimate(fitter: BoxFitter, e: dict, box, K: np.ndarray, o: int,
+                     im_wh: tuple[int, int]) -> None:
+    """Fit one estimate's translation to its box in place (R held; t mm, the seconds added to
+    time_s, `box_fitted` set) where its network masks call the object unoccluded and the box
+    lies inside the image (`box_fit.box_encloses_object`)."""
+    from sgpose_cli.refine.box_fit import box_encloses_object
+
+    f = e["roi"]
+    share = float(f["vis"].sum()) / max(float(f["full"].sum()), 1e-6)
+    if not box_encloses_object(box, im_wh, share, fitter.min_visible):
+        return
+    t0 = time.perf_counter()
+    t = fitter.fit(o, e["R"], np.asarray(e["t"], float).ravel() / 1000.0, K, box)
+    if t is not None:
+        e["t"], e["box_fitted"] = t * 1000.0, True
+    e["time_s"] += time.perf_counter() - t0
+
+
+def make_box_fitter(ctx: StepContext, classes: list[int]) -> BoxFitter:
+    """The box fitter of `eval --model --box-fit`: every class's opaque surfel centres from the
+    workspace (exit 3 naming a missing reconstruction), the depth scale calibrated on its
+    views file (1 without one), the gate from the refine config (`box_min_visible`)."""
+    from sgpose_cli.refine.box_fit import calibrate_box_depth, hull_points
+    from sgpose_cli.refine.config import RefineConfig
+    from sgpose_cli.splat.object_gaussian import load_object
+    from sgpose_cli.steps.config import resolve_checked
+
+    cfg = resolve_checked("refine", RefineConfig(), {}, ctx.workspace, ctx.log)
+    points = {o: hull_points(load_object(ctx.workspace, o).opaque) for o in classes}
+    scale = {o: calibrate_box_depth(points[o], load_views(views_path(ctx.workspace, o)))
+             if views_path(ctx.workspace, o).is_file() else 1.0 for o in classes}
+    return BoxFitter(points, scale, cfg.box_min_visible)
 
 
 def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray, o: int,
@@ -104,9 +142,11 @@ def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray,
 
 
 def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets, solver: str,
-                   refiner: Refiner | None = None) -> ImageEstimates:
+                   refiner: Refiner | None = None, fitter: BoxFitter | None = None
+                   ) -> ImageEstimates:
     """Estimates of the target objects `objs` in image im (img (H,W,3) uint8) of the scene:
-    every GT visible box, or the top detections, of each; refined when a refiner is given."""
+    every GT visible box, or the top detections, of each; fitted to its box when a fitter is
+    given, then refined when a refiner is given."""
     from sgpose_cli.pose.infer import estimate
 
     K, insts = scene.camera[im]["cam_K"], scene.gt[im]
@@ -121,6 +161,8 @@ def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets
             if box[2] < 0 or box[3] < 0:               # a detection outside the image
                 continue
             e = estimate(model, img_f, K, o, box, solver)
+            if fitter is not None:
+                box_fit_estimate(fitter, e, box, K, o, (img.shape[1], img.shape[0]))
             if refiner is not None:
                 refine_estimate(refiner, e, img_f, K, o, solver)
             res.rows.append({"scene_id": scene.scene_id, "im_id": im, "obj_id": o,
@@ -128,6 +170,7 @@ def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets
                              "t": e["t"].reshape(3, 1)})
             res.boxes.append(box)
             res.times.append(e["time_s"])
+            res.box_fitted += int(bool(e.get("box_fitted")))
     for r in res.rows:
         r["time"] = float(sum(res.times))          # bop_toolkit: one time per image
     return res
@@ -172,14 +215,16 @@ def _wanted(ds: io.BopDataset, targets: Path | None = None
 
 def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets, solver: str,
                     refiner: Refiner | None, targets: Path | None = None,
-                    only: set[int] | None = None) -> tuple[list, list, list, list, int, int]:
+                    only: set[int] | None = None, fitter: BoxFitter | None = None
+                    ) -> tuple[list, list, list, list, int, int, int]:
     """(estimates, targets, seconds per instance, overlays, targets excluded as reconstruction
-    views, targets excluded as real training images) of every image of the split."""
+    views, targets excluded as real training images, estimates fitted to their boxes) of
+    every image of the split."""
     from sgpose_cli.bop.dataset import load_scene
 
     wanted = _wanted(ds, targets)
     used = used_views(ctx.workspace, model.classes)
-    ests, overlays, times, targets, skipped, trained = [], [], [], [], 0, 0
+    ests, overlays, times, targets, skipped, trained, fitted = [], [], [], [], 0, 0, 0
     for sc in ds.scene_ids(split):
         scene = load_scene(ds, split, sc, need_info=True)
         for im, insts in sorted(scene.gt.items()):
@@ -194,24 +239,43 @@ def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets
             if not want:
                 continue
             img = io.read_image(ds.rgb_path(split, sc, im))
-            res = estimate_image(model, img, scene, im, sorted(want), dets, solver, refiner)
+            res = estimate_image(model, img, scene, im, sorted(want), dets, solver, refiner,
+                                 fitter)
             ests += res.rows
             targets += res.targets
             times += res.times
+            fitted += res.box_fitted
             if len(overlays) < 6:
                 overlays += overlays_of(model, img, scene, im, res)[:6 - len(overlays)]
-    return ests, targets, times, overlays, skipped, trained
+    return ests, targets, times, overlays, skipped, trained, fitted
+
+
+def _detections(ctx: StepContext, path: Path | None, only: set[int], classes: list[int]
+                ) -> dict | None:
+    """The detection file's boxes by (scene, im) (None without one); exit 3 when it holds no
+    box of the objects scored, a log line for the classes the model lacks."""
+    dets = load_detections(path) if path is not None else None
+    if dets:
+        ids = {d["obj_id"] for image_dets in dets.values() for d in image_dets}
+        if not ids & only:
+            raise InvalidInputError(path, f"no detection of the objects scored "
+                                          f"{sorted(only)}: its obj_ids are {sorted(ids)}")
+        if ids - set(classes):
+            ctx.log(f"eval: ignoring the detections of obj_ids {sorted(ids - set(classes))}"
+                    f" in {path}: the model has no such class")
+    return dets
 
 
 def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str = "test",
                    oracle_boxes: bool = False, detections: Path | None = None,
                    solver: str = "patch-pnp", out: Path | None = None, refine: bool = False,
                    targets_path: Path | None = None, objs: list[str] | None = None,
-                   device: str | None = None) -> StepRun:
-    """Estimate (and refine, on the workspace's object Gaussians) and score; outputs: the
-    eval document with this step's extras (`doc`) and the dataset's object labels
+                   device: str | None = None, box_fit: bool = False) -> StepRun:
+    """Estimate (fit to the boxes and refine, on the workspace's object Gaussians) and score;
+    outputs: the eval document with this step's extras (`doc`) and the dataset's object labels
     (`labels`); targets_path: a targets file instead of the dataset's; objs: score only these
-    (each must be one of the model's classes: exit 2 otherwise); device: a --device value."""
+    (each must be one of the model's classes: exit 2 otherwise); device: a --device value;
+    box_fit: fit each translation to its box first (`make_box_fitter`)."""
     from sgpose_cli.pipeline.evaluate import run_eval
     from sgpose_cli.pose.infer import load_model
 
@@ -229,22 +293,16 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
         raise UsageError(f"--obj {lacking[0]}: the model {mp} has no such class (its "
                          f"classes: {model.classes})")
     refiner = make_refiner(ctx, sorted(only), dev) if refine else None
-    dets = load_detections(detections) if detections is not None else None
-    if dets:
-        ids = {d["obj_id"] for image_dets in dets.values() for d in image_dets}
-        if not ids & only:
-            raise InvalidInputError(detections, f"no detection of the objects scored "
-                                                f"{sorted(only)}: its obj_ids are {sorted(ids)}")
-        if ids - set(model.classes):
-            ctx.log(f"eval: ignoring the detections of obj_ids {sorted(ids - set(model.classes))}"
-                    f" in {detections}: the model has no such class")
-    ests, targets, times, overlays, skipped, trained = _estimate_split(
-        ctx, ds, split, model, dets, solver, refiner, targets_path, only)
+    fitter = make_box_fitter(ctx, sorted(only)) if box_fit else None
+    dets = _detections(ctx, detections, only, model.classes)
+    ests, targets, times, overlays, skipped, trained, fitted = _estimate_split(
+        ctx, ds, split, model, dets, solver, refiner, targets_path, only, fitter)
     if not ests:           # nothing to score: write no header-only CSV or targets file
         raise InvalidInputError(detections or dataset, f"no instance of {sorted(only)} to "
                                                        f"estimate in split {split}")
     # BOP's METHOD_DATASET-SPLIT name; the solver is part of the method (both can be kept)
-    name = f"sgpose-{Path(model_dir).name}-{solver}{'-refined' if refine else ''}_" \
+    name = f"sgpose-{Path(model_dir).name}-{solver}{'-boxfit' if box_fit else ''}" \
+           f"{'-refined' if refine else ''}_" \
            f"{ds.root.name}-{split}"
     res_dir = ctx.workspace / "results"
     csv = res_dir / f"{name}.csv"
@@ -257,6 +315,9 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
               skipped, "excluded_real_training_images": trained,
               "boxes": "oracle (GT bbox_visib)" if dets is None else str(detections),
               "solver": solver, "refined": refine, "device": devices.describe(dev),
+              "box_fit": None if fitter is None else {
+                  "fitted": fitted, "min_visible": fitter.min_visible,
+                  "depth_scale": {str(o): round(v, 4) for o, v in fitter.depth_scale.items()}},
               "instances": len(times),
               "ms_per_instance": round(1000 * float(np.mean(times)), 2) if times else None,
               "overlays": str(res_dir / f"{name}_overlays.png")}

@@ -28,12 +28,12 @@ class PoseConfig:
     """Surface regions per object (farthest points of the reconstruction)."""
     batch: int = 16
     """ROIs per iteration."""
-    iterations: int = 15000
-    """Training iterations (lite's). On LM-O (ape, cat, driller; 3,000 tabletop images, 471
-    real instances) 10,000 > 15,000 took ADD(S)-0.1d from 0.149 to 0.174 and the held-back
-    synthetic ADD-0.1d from 0.53 to 0.67, where 1,000 > 3,000 images at 10,000 gave 0.147 >
-    0.149: the gain came with the iterations (1,000 images at 15,000 not measured). 88 min
-    on 2 AVX2 cores (docs/pose.md)."""
+    iterations: int = 24000
+    """Training iterations (lite's). On LM-O (ape, cat, driller; 471 real instances, oracle
+    boxes) ADD(S)-0.1d rose with the iterations and not with the images: 1,000 tabletop
+    images gave 0.147 / 0.165 / 0.200 at 10,000 / 15,000 / 24,000 iterations, 3,000 images
+    0.149 / 0.174 at 10,000 / 15,000. 24,000 take 50 min on 2 AVX-512 cores (0.11-0.12 s per
+    iteration) and about 2 h on 2 AVX2 ones (0.30 s), the lite budget (docs/pose.md)."""
     lr: float = 1e-3
     """AdamW learning rate (from scratch)."""
     weight_decay: float = 1e-4

@@ -85,6 +85,14 @@ class RefineConfig:
     43-96 deg, and lowered it above 0.9 visible (13-16 to 8-14 deg). At 0.9 (74 % refined)
     ADD(S)-0.1d 0.084 > 0.089, Proj@5px 0.283 > 0.292, MSSD 0.221 > 0.232, MSPD 0.521 > 0.557
     against refining all (docs/refine.md); 0 refines all."""
+    box_min_visible: float = 0.8
+    """`eval --model --box-fit`: an estimate's translation is fitted to its box only where its
+    predicted visible mask holds at least this share of its predicted full mask (a box cut
+    by an occluder is not the object's extent). On LM-O (1,000 tabletop images; 471 real
+    instances, oracle boxes) ADD(S)-0.1d at 0.7 / 0.8 / 0.85 / 0.9 / 0.95 and fitting all was
+    0.268 / 0.271 / 0.273 / 0.264 / 0.247 / 0.270 with the 15,000-iteration network (0.165
+    alone), 0.292 / 0.292 / 0.286 / 0.278 / 0.265 / 0.292 with the 24,000-iteration one (0.200
+    alone): 0.8 is on both plateaus (docs/notes/pose-measurements.md)."""
     net_mask_colour: bool = True
     """With our network's masks, fuse each with the colour posterior of the image (`region.fuse`,
     the product of their odds: where the network is unsure, the colours decide, where the
@@ -172,6 +180,7 @@ class RefineConfig:
                  ("robust_px", self.robust_px > 0, "> 0"), ("prior_px", self.prior_px > 0, "> 0"),
                  ("net_mask_turn_px", self.net_mask_turn_px >= 0, ">= 0"),
                  ("net_mask_min_visible", 0 <= self.net_mask_min_visible <= 1, "in [0, 1]"),
+                 ("box_min_visible", 0 <= self.box_min_visible <= 1, "in [0, 1]"),
                  ("depth_weight", self.depth_weight >= 0, ">= 0"),
                  ("depth_robust_mm", self.depth_robust_mm > 0, "> 0"),
                  ("nomask_prior_px", self.nomask_prior_px > 0, "> 0"),
