@@ -135,7 +135,7 @@ def main() -> None:
     for solver in gs:          # each solver, then the same with its translation box-fitted
         table(objs, dataset, a, solver, gs[solver], cd[solver], keys)
     for k, v in times.items():
-        print(f"  {k:<32}{v / 60:>8.1f} min")
+        print(f"  {k:<44}{v / 60:>8.1f} min")
 
 
 if __name__ == "__main__":

@@ -36,7 +36,8 @@ from sgpose_cli.cli.common import (AppContext, device_option, split_objs, step_c
 @click.option("--box-fit", is_flag=True,
               help="With --model: fit each translation to its box (rotation held) with the "
                    "workspace's object Gaussians where the network's masks call the object "
-                   "unoccluded; before --refine (docs/refine.md).")
+                   "unoccluded; before --refine. Pays with pixel-tight boxes only "
+                   "(docs/refine.md).")
 @click.option("--targets", "targets_path", type=click.Path(path_type=Path, dir_okay=False),
               default=None, help="Targets file [default: DATASET/test_targets_bop19.json, "
                                  "else every GT instance].")
