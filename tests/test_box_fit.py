@@ -37,6 +37,20 @@ def test_the_translation_whose_projection_spans_a_box_is_recovered():
     assert np.allclose(projected_sides(pts, R, fit, K), box_sides(box), atol=1e-3)
 
 
+def test_the_box_is_weighed_against_the_start_by_its_noise():
+    """With noise_px the fit trades the box against the start: a precise box wins, a noisy
+    one leaves the translation near the start; in between it lies between them."""
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-1, 1, (1000, 3)) * [0.05, 0.03, 0.04]
+    R, t = axis_angle_matrix(0.5, np.array([0.2, 0.4, -0.3])), np.array([0.02, 0.01, 0.8])
+    x0, y0, x1, y1 = projected_sides(pts, R, t, K)
+    box = [x0 + 0.5, y0 + 0.5, x1 - x0 - 1.0, y1 - y0 - 1.0]
+    start = t * [1.0, 1.0, 1.05]
+    z = [fit_translation(pts, R, start, K, box, noise_px=n)[2] for n in (0.0, 0.05, 2.0, 200.0)]
+    assert z[0] == pytest.approx(t[2], abs=1e-6) and z[1] == pytest.approx(t[2], rel=1e-3)
+    assert t[2] + 0.005 < z[2] < start[2] - 0.005 and z[3] == pytest.approx(start[2], rel=1e-3)
+
+
 def test_calibrated_box_depth_meets_the_gt_depth_on_example_images(recon_ws, example_root):
     # The fixture's reconstructions are short (500 iterations at 48 px, mask IoU 0.85-0.87):
     # the block's box depth spreads over +-6 %, the mug's within 1.5 %.
@@ -80,7 +94,7 @@ def test_an_unoccluded_estimate_takes_the_box_translation_and_refinement_holds_i
     R, t = axis_angle_matrix(0.4, np.array([0.1, 0.7, -0.2])), np.array([-0.03, 0.02, 0.75])
     x0, y0, x1, y1 = projected_sides(pts, R, t, K)
     box = [x0 + 0.5, y0 + 0.5, x1 - x0 - 1.0, y1 - y0 - 1.0]
-    fitter = BoxFitter({1: hull_points(pts)}, {1: 1.0}, 0.8)
+    fitter = BoxFitter({1: hull_points(pts)}, {1: 1.0}, 0.8, noise_px=0.0)
     full = np.ones((32, 32))
     for share, fitted in ((1.0, True), (0.6, False)):
         vis = full * share

@@ -119,7 +119,8 @@ def make_box_fitter(ctx: StepContext, classes: list[int]) -> BoxFitter:
     points = {o: hull_points(load_object(ctx.workspace, o).opaque) for o in classes}
     scale = {o: calibrate_box_depth(points[o], load_views(views_path(ctx.workspace, o)))
              if views_path(ctx.workspace, o).is_file() else 1.0 for o in classes}
-    return BoxFitter(points, scale, cfg.box_min_visible)
+    return BoxFitter(points, scale, cfg.box_min_visible, cfg.box_noise_px, cfg.box_prior_px,
+                     cfg.box_prior_depth)
 
 
 def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray, o: int,

@@ -40,16 +40,25 @@ def projected_sides(points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndar
 
 
 def fit_translation(points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
-                    box_xywh) -> np.ndarray:
+                    box_xywh, noise_px: float = 0.0, prior_px: float = 4.0,
+                    prior_depth: float = 0.03) -> np.ndarray:
     """t (3,) m whose projection of the points (N,3) m spans the box's sides, from t (3,) m,
-    R (3,3) held: least squares on the four side residuals (px) over (x / z, y / z, log z)."""
+    R (3,3) held: least squares over (x / z, y / z, log z) of the four side residuals (px).
+    With noise_px > 0 they are weighed against a prior toward t: the sides / noise_px, the
+    projected centre's shift / prior_px and the depth's relative change / prior_depth (the
+    rim of a silhouette of radius r moves by r times it, as a side does)."""
     target = box_sides(box_xywh)
-
-    def res(p: np.ndarray) -> np.ndarray:
-        return projected_sides(points, R, np.array([p[0], p[1], 1.0]) * np.exp(p[2]), K) - target
-
     t = np.asarray(t, float).ravel()
     p0 = np.array([t[0] / t[2], t[1] / t[2], np.log(t[2])])
+    f = np.array([K[0, 0], K[1, 1]])
+
+    def res(p: np.ndarray) -> np.ndarray:
+        r = projected_sides(points, R, np.array([p[0], p[1], 1.0]) * np.exp(p[2]), K) - target
+        if noise_px <= 0:
+            return r
+        prior = np.concatenate([(p[:2] - p0[:2]) * f / prior_px, [(p[2] - p0[2]) / prior_depth]])
+        return np.concatenate([r / noise_px, prior])
+
     s = least_squares(res, p0, x_scale=1e-3, diff_step=1e-4)
     return np.array([s.x[0], s.x[1], 1.0]) * np.exp(s.x[2])
 
@@ -102,14 +111,20 @@ class BoxFitter:
     points: dict[int, np.ndarray]
     depth_scale: dict[int, float]
     min_visible: float = 0.8
+    noise_px: float = 0.5
+    prior_px: float = 4.0
+    prior_depth: float = 0.03
 
     def fit(self, obj_id: int, R: np.ndarray, t: np.ndarray, K: np.ndarray, box_xywh
             ) -> np.ndarray | None:
-        """t (3,) m of object obj_id at rotation R fitted to the box from t (3,) m, the depth
-        scaled by the calibration; None where the fit fails or moves the depth by more than
-        MAX_DEPTH_CHANGE (a box that cannot be the object's)."""
-        # the calibration scales the depth along the fitted ray
-        fit = self.depth_scale[obj_id] * fit_translation(self.points[obj_id], R, t, K, box_xywh)
+        """t (3,) m of object obj_id at rotation R fitted to the box from t (3,) m, weighed
+        against t (`fit_translation`), the points scaled by the calibration; None where the
+        fit fails or moves the depth by more than MAX_DEPTH_CHANGE (a box that cannot be the
+        object's)."""
+        # the points scaled by c about the model origin: the pure fit's t is then c times the
+        # unscaled one exactly (the scene scaled about the camera centre projects the same)
+        fit = fit_translation(self.depth_scale[obj_id] * self.points[obj_id], R, t, K, box_xywh,
+                              self.noise_px, self.prior_px, self.prior_depth)
         z0 = float(np.asarray(t, float).ravel()[2])
         if not np.isfinite(fit).all() or abs(fit[2] / z0 - 1.0) > MAX_DEPTH_CHANGE:
             return None

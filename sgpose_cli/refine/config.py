@@ -93,6 +93,18 @@ class RefineConfig:
     0.268 / 0.271 / 0.273 / 0.264 / 0.247 / 0.270 with the 15,000-iteration network (0.165
     alone), 0.292 / 0.292 / 0.286 / 0.278 / 0.265 / 0.292 with the 24,000-iteration one (0.200
     alone): 0.8 is on both plateaus (docs/notes/pose-measurements.md)."""
+    box_noise_px: float = 0.5
+    """`--box-fit`: the expected error of each box side (px), against which the box is weighed
+    with the network's translation (`box_prior_px`, `box_prior_depth`); 0 fits the box alone.
+    Set it to the detector's: on LM-O (24,000-iteration network, 0.200 alone) with the box
+    sides moved by noise of 0 / 1 / 2 / 4 px and this set to 0.5 / 1 / 2 / 4, ADD(S)-0.1d was
+    0.310 / 0.264 / 0.220 / 0.214 (the network alone on the same boxes 0.200 / 0.204 / 0.189 /
+    0.198); left at 0.5 on boxes 2 / 4 px off it was 0.192 / 0.137 (docs/refine.md)."""
+    box_prior_px: float = 4.0
+    """`--box-fit`: the network's expected centre error (px; 4.4 px on real LM-O)."""
+    box_prior_depth: float = 0.03
+    """`--box-fit`: the network's expected relative depth error (its real LM-O quartiles span
+    3-5 % of the depth)."""
     net_mask_colour: bool = True
     """With our network's masks, fuse each with the colour posterior of the image (`region.fuse`,
     the product of their odds: where the network is unsure, the colours decide, where the
@@ -181,6 +193,9 @@ class RefineConfig:
                  ("net_mask_turn_px", self.net_mask_turn_px >= 0, ">= 0"),
                  ("net_mask_min_visible", 0 <= self.net_mask_min_visible <= 1, "in [0, 1]"),
                  ("box_min_visible", 0 <= self.box_min_visible <= 1, "in [0, 1]"),
+                 ("box_noise_px", self.box_noise_px >= 0, ">= 0"),
+                 ("box_prior_px", self.box_prior_px > 0, "> 0"),
+                 ("box_prior_depth", self.box_prior_depth > 0, "> 0"),
                  ("depth_weight", self.depth_weight >= 0, ">= 0"),
                  ("depth_robust_mm", self.depth_robust_mm > 0, "> 0"),
                  ("nomask_prior_px", self.nomask_prior_px > 0, "> 0"),
