@@ -92,7 +92,9 @@ class RefineConfig:
     instances, oracle boxes) ADD(S)-0.1d at 0.7 / 0.8 / 0.85 / 0.9 / 0.95 and fitting all was
     0.268 / 0.271 / 0.273 / 0.264 / 0.247 / 0.270 with the 15,000-iteration network (0.165
     alone), 0.292 / 0.292 / 0.286 / 0.278 / 0.265 / 0.292 with the 24,000-iteration one (0.200
-    alone): 0.8 is on both plateaus (docs/notes/pose-measurements.md)."""
+    alone), the box alone; weighed (`box_noise_px` 0.5) on the 24,000-iteration network 0.315 /
+    0.312 / 0.310 / 0.298 at 0 / 0.7 / 0.8 / 0.9. 0.8 is on every plateau; fitting the
+    occluded too gains half a point there (docs/notes/pose-measurements.md)."""
     box_noise_px: float = 0.5
     """`--box-fit`: the expected error of each box side (px), against which the box is weighed
     with the network's translation (`box_prior_px`, `box_prior_depth`); 0 fits the box alone.
