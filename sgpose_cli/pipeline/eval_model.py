@@ -116,9 +116,11 @@ def make_box_fitter(ctx: StepContext, classes: list[int]) -> BoxFitter:
     from sgpose_cli.steps.config import resolve_checked
 
     cfg = resolve_checked("refine", RefineConfig(), {}, ctx.workspace, ctx.log)
-    points = {o: hull_points(load_object(ctx.workspace, o).opaque) for o in classes}
-    scale = {o: calibrate_box_depth(points[o], load_views(views_path(ctx.workspace, o)))
-             if views_path(ctx.workspace, o).is_file() else 1.0 for o in classes}
+    points, scale = {}, {}
+    for o in classes:
+        points[o] = hull_points(load_object(ctx.workspace, o).opaque)
+        vf = views_path(ctx.workspace, o)
+        scale[o] = calibrate_box_depth(points[o], load_views(vf)) if vf.is_file() else 1.0
     return BoxFitter(points, scale, cfg.box_min_visible, cfg.box_noise_px, cfg.box_prior_px,
                      cfg.box_prior_depth)
 

@@ -6,10 +6,11 @@ network's depth, read from the look of the crop, spreads over several per cent o
 It holds only for an object that the box encloses whole: not occluded (the network's visible
 mask holds most of its full mask) and not cut by the image border.
 
-The opaque centres lie a fraction of a surfel inside the silhouette, so the fitted depth is
-scaled by a factor calibrated on the object's own reconstruction views (their poses and masks,
-the annotations the reconstruction used: CAD-free), as `calibrate.py` does for the silhouette
-threshold. Units: metres, pixels, OpenCV camera."""
+The box is weighed against the network's translation by its expected error. The opaque
+centres lie a fraction of a surfel inside the silhouette, so the points are scaled by a factor
+calibrated on the object's own reconstruction views (their poses and masks, the annotations
+the reconstruction used: CAD-free), as `calibrate.py` does for the silhouette threshold.
+Units: metres, pixels, OpenCV camera."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from sgpose_cli.bop import io
 from sgpose_cli.geometry.camera import bbox_from_mask, project_pts
+from sgpose_cli.refine.calibrate import view_pose
 
 
 def box_sides(box_xywh) -> np.ndarray:
@@ -82,9 +84,7 @@ def calibrate_box_depth(points: np.ndarray, views_doc: dict) -> float:
         m = io.read_mask(path) if path.is_file() else None
         if m is None or not m.any():
             continue
-        K = np.asarray(rec["cam_K"], float).reshape(3, 3)
-        R = np.asarray(rec["cam_R_m2c"], float).reshape(3, 3)
-        t = np.asarray(rec["cam_t_m2c"], float).reshape(3) / 1000.0
+        K, R, t = view_pose(rec)
         ratios.append(t[2] / fit_translation(points, R, t, K, bbox_from_mask(m))[2])
     return float(np.median(ratios)) if ratios else 1.0
 
@@ -106,7 +106,8 @@ MAX_DEPTH_CHANGE = 0.3
 @dataclass
 class BoxFitter:
     """What fitting estimates to their boxes needs: each object's opaque surfel centres (N,3)
-    m and calibrated depth scale, and the visible share below which a box is not used."""
+    m and calibrated depth scale, the visible share below which a box is not used, and the
+    box's expected error and the network's priors of `fit_translation` (px, px, relative)."""
 
     points: dict[int, np.ndarray]
     depth_scale: dict[int, float]

@@ -20,6 +20,13 @@ from sgpose_cli.refine.render import (REFERENCE_MAX_SIDE, SurfelTensors, coverag
                                       render_coverage)
 
 
+def view_pose(rec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K (3,3), R (3,3), t (3,) m) of a views-file record (its t in mm)."""
+    return (np.asarray(rec["cam_K"], float).reshape(3, 3),
+            np.asarray(rec["cam_R_m2c"], float).reshape(3, 3),
+            np.asarray(rec["cam_t_m2c"], float).reshape(3) / 1000.0)
+
+
 def area_threshold(alpha: np.ndarray, area: float) -> float:
     """The alpha level whose superlevel set has `area` pixels."""
     a = np.sort(alpha.ravel())[::-1]
@@ -42,9 +49,7 @@ def calibrate_threshold(s: SurfelTensors, views_doc: dict, max_side: int = REFER
         m = io.read_mask(mp)
         if not m.any():
             continue
-        K = np.asarray(rec["cam_K"], float).reshape(3, 3)
-        R = np.asarray(rec["cam_R_m2c"], float).reshape(3, 3)
-        t = np.asarray(rec["cam_t_m2c"], float).reshape(3) / 1000.0
+        K, R, t = view_pose(rec)
         c, scale = roi_box(np.asarray(bbox_from_mask(m), float), m.shape[::-1], None)
         side = int(min(max_side, max(16, round(scale))))
         f = coverage_factor(side, supersample, reference_side)
