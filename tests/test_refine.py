@@ -426,6 +426,49 @@ def test_refine_step_writes_a_csv_that_eval_scores_and_rejects_bad_input(
     assert r.code == 3 and "000000.png" in r.err
 
 
+def test_a_segmentation_files_masks_hold_the_start_depth(run_cli, recon_ws, example_root,
+                                                          tmp_path, monkeypatch):
+    """refine --masks FILE (visible masks, as CNOS writes): each start's depth is kept to the
+    CSV's precision and the rest refined (file_mask_depth false); with file_mask_depth the
+    depth moves too."""
+    import json
+    from sgpose_cli.bop.results import load_results
+    from sgpose_cli.generate.coco import rle_encode
+    ws = tmp_path / "ws"
+    shutil.copytree(recon_ws, ws)
+    csv = tmp_path / "pert_example-test.csv"
+    _perturbed_csv(example_root, csv, n=2)
+    ds, segs = io.BopDataset(example_root), []
+    for sc in ds.scene_ids("test"):
+        gt = io.load_scene_gt(example_root / "test" / f"{sc:06d}" / "scene_gt.json")
+        for im in (0, 1):
+            for k, g in enumerate(gt[im]):
+                m = io.read_mask(example_root / "test" / f"{sc:06d}" / "mask_visib" /
+                                 f"{im:06d}_{k:06d}.png") > 0
+                segs.append({"scene_id": sc, "image_id": im, "category_id": g["obj_id"],
+                             "score": 1.0, "segmentation": rle_encode(m)})
+    seg = tmp_path / "seg.json"
+    seg.write_text(json.dumps(segs))
+    key = lambda e: (e["scene_id"], e["im_id"], e["obj_id"])  # noqa: E731
+    start = {key(e): e for e in load_results(csv)}
+
+    def refined() -> list[tuple[float, float, float]]:
+        r = run_cli("-q", "-w", ws, "refine", "--dataset", example_root, "--results", csv,
+                    "--masks", seg, "--depth", "off", "--force", "--json")
+        assert r.code == 0, r.err
+        out = load_results(r.json()["outputs"]["results"])
+        assert len(out) == len(start)
+        return [(abs(e["t"][2, 0] - start[key(e)]["t"][2, 0]),
+                 float(np.abs(e["t"][:2] - start[key(e)]["t"][:2]).max()),
+                 float(np.abs(e["R"] - start[key(e)]["R"]).max())) for e in out]
+
+    held = refined()
+    assert max(dz for dz, _, _ in held) < 1e-3                 # mm: the depth held
+    assert max(max(dxy, dr) for _, dxy, dr in held) > 1e-3     # the rest refined
+    monkeypatch.setenv("SGPOSE_REFINE_FILE_MASK_DEPTH", "true")
+    assert max(dz for dz, _, _ in refined()) > 0.1
+
+
 def test_segmentation_rles_decode_as_pycocotools_and_our_encoder_write_them(tmp_path):
     import json
 
@@ -554,6 +597,10 @@ def test_only_our_networks_masks_are_fused_and_not_without_colour_bins():
     assert mask_trust(RefineConfig(), "network")["colour_fuse"] is True
     assert "colour_fuse" not in mask_trust(RefineConfig(), "oracle")
     assert "colour_fuse" not in mask_trust(RefineConfig(), "file")
+    # a segmentation file's visible masks hold the depth unless asked
+    assert mask_trust(RefineConfig(), "file") == {"hold_depth": True}
+    assert mask_trust(RefineConfig(file_mask_depth=True), "file") == {"hold_depth": False}
+    assert mask_trust(RefineConfig(), "oracle") == {}
     assert mask_trust(RefineConfig(colour_bins=0), "network")["colour_fuse"] is False
     assert mask_trust(RefineConfig(net_mask_colour=False), "network")["colour_fuse"] is False
 

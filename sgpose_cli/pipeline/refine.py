@@ -5,9 +5,10 @@ with each image's refinement seconds added to its time.
 
 Masks (what the silhouette term compares with), per estimate: `--masks FILE` (a BOP22
 segmentation file, the mask of the same object whose box overlaps the estimate's projection
-most), `--model DIR` (our network's visible and full masks on the estimate's projected box),
+most, taken as its visible mask; the start's depth is held unless `file_mask_depth`),
+`--model DIR` (our network's visible and full masks on the estimate's projected box),
 `--masks oracle` (the dataset's GT masks of the nearest GT instance: an upper bound, labelled
-so), or none (photometric only)."""
+so), or none (the colour posterior, the depth held)."""
 
 from __future__ import annotations
 

@@ -69,6 +69,15 @@ class RefineConfig:
     about sqrt(a) too near (`pose_diagnose.py`'s full_area: 0.77-1.08 on real LM-O), and on
     LM-O at 8,000 iterations fitting the depth took ADD(S)-0.1d from 0.073 to 0.042, keeping it
     to 0.075 (docs/refine.md)."""
+    file_mask_depth: bool = False
+    """With the masks of a segmentation file (`refine --masks FILE`, visible masks as CNOS
+    writes), also fit the depth to them; false (default) keeps the start's depth and refines
+    the rest, as with our network's masks. A visible silhouette cannot tell an object that is
+    far from one that is partly hidden, and the occlusion down-weighting lets the render spill
+    past the mask. On LM-O, from the `--box-fit` poses of the 24,000-iteration network, the
+    GT visible masks as a file gave ADD(S)-0.1d 0.237 with the depth fitted and 0.342 held
+    (the ape 0.067 against 0.393; Proj@5px 0.713 / 0.701; the starts 0.310, docs/refine.md).
+    Measured depth (`--depth`) is fitted either way."""
     net_mask_turn_px: float = 0.0
     """With our network's masks, the prior's width (ROI px at resolution 1, as `prior_px`) on
     the three rotation parameters; 0: `prior_px`. A trade: its masks turn an exact pose more

@@ -89,7 +89,10 @@ def mask_trust(cfg: RefineConfig, source: str) -> dict:
     """The Observation fields for masks from `source` ("network", "oracle", "file", "none"):
     for our network's masks, its depth held unless `net_mask_depth`, its rotation kept
     within `net_mask_turn_px` and the masks fused with the colour posterior if
-    `net_mask_colour` (config docstrings); none for the others."""
+    `net_mask_colour`; for a segmentation file's, the depth held unless `file_mask_depth`
+    (config docstrings); none for the others."""
+    if source == "file":
+        return {"hold_depth": not cfg.file_mask_depth}
     if source != "network":
         return {}
     return {"hold_depth": not cfg.net_mask_depth, "turn_prior_px": cfg.net_mask_turn_px,
