@@ -440,11 +440,10 @@ def test_a_segmentation_files_masks_hold_the_start_depth(run_cli, recon_ws, exam
     _perturbed_csv(example_root, csv, n=2)
     ds, segs = io.BopDataset(example_root), []
     for sc in ds.scene_ids("test"):
-        gt = io.load_scene_gt(example_root / "test" / f"{sc:06d}" / "scene_gt.json")
+        gt = io.load_scene_gt(ds.scene_dir("test", sc) / "scene_gt.json")
         for im in (0, 1):
             for k, g in enumerate(gt[im]):
-                m = io.read_mask(example_root / "test" / f"{sc:06d}" / "mask_visib" /
-                                 f"{im:06d}_{k:06d}.png") > 0
+                m = io.read_mask(ds.mask_path("test", sc, im, k, visib=True))
                 segs.append({"scene_id": sc, "image_id": im, "category_id": g["obj_id"],
                              "score": 1.0, "segmentation": rle_encode(m)})
     seg = tmp_path / "seg.json"
