@@ -213,9 +213,10 @@ def test_with_the_depth_held_every_start_takes_the_networks_depth_along_its_ray(
     assert [h[1][2] for h in held_r] == pytest.approx([t_pnp[2], t_pnp[2]])
 
 
-def test_an_estimate_its_network_masks_call_occluded_is_left_as_it_is(monkeypatch):
+def test_an_estimate_called_occluded_or_fitted_to_its_box_is_left_as_it_is(monkeypatch):
     """eval --model --refine refines an estimate only where its predicted visible mask holds
-    `net_mask_min_visible` of its predicted full mask; the others keep pose and time."""
+    `net_mask_min_visible` of its predicted full mask, and not one fitted to its box (unless
+    `refine_box_fitted`); the others keep pose and time."""
     from types import SimpleNamespace
 
     import sgpose_cli.pose.infer as infer
@@ -245,6 +246,13 @@ def test_an_estimate_its_network_masks_call_occluded_is_left_as_it_is(monkeypatc
         assert e["t"][2] == (700.0 if refined else 800.0)
         assert e["time_s"] == pytest.approx(0.6 if refined else 0.1)
     assert len(calls) == 1
+    # an open estimate fitted to its box keeps the box's pose, unless refine_box_fitted
+    for on in (False, True):
+        refiner.cfg = RefineConfig(refine_box_fitted=on)
+        e = {"R": np.eye(3), "t": np.array([0.0, 0, 800.0]), "roi": {**f, "vis": full},
+             "time_s": 0.1, "box_fitted": True}
+        refine_estimate(refiner, e, img, K, 1, "patch-pnp")
+        assert e["t"][2] == (700.0 if on else 800.0) and len(calls) == 1 + on
 
 
 def test_a_narrow_turn_prior_keeps_the_rotation_and_recovers_the_shift(recon_ws, example_root):

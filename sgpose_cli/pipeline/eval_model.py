@@ -129,11 +129,14 @@ def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray,
                     solver: str) -> None:
     """Refine one estimate in place with the network's own masks, from its pose and the other
     solver's (`refine_hypotheses`; R, t mm; the seconds added to time_s); one whose masks say
-    it is occluded (`net_mask_min_visible`) is left as it is."""
+    it is occluded (`net_mask_min_visible`), or one fitted to its box (unless
+    `refine_box_fitted`), is left as it is."""
     from sgpose_cli.pose.infer import image_masks
     from sgpose_cli.refine.pose import refine_pose
     from sgpose_cli.refine.rgb import Observation, mask_trust, refine_with_network_masks
 
+    if e.get("box_fitted") and not refiner.cfg.refine_box_fitted:
+        return
     vis, full = image_masks(e["roi"], *img_f.shape[:2])
     if not refine_with_network_masks(refiner.cfg, vis, full):
         return
