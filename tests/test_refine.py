@@ -253,6 +253,7 @@ def test_an_estimate_called_occluded_or_fitted_to_its_box_is_left_as_it_is(monke
              "time_s": 0.1, "box_fitted": True}
         refine_estimate(refiner, e, img, K, 1, "patch-pnp")
         assert e["t"][2] == (700.0 if on else 800.0) and len(calls) == 1 + on
+        assert e["time_s"] == pytest.approx(0.6 if on else 0.1)
 
 
 def test_a_narrow_turn_prior_keeps_the_rotation_and_recovers_the_shift(recon_ws, example_root):

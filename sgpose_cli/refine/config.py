@@ -121,9 +121,9 @@ class RefineConfig:
     with our network's masks (the others are refined as without `--box-fit`). On LM-O (the
     24,000-iteration lite network, 471 real instances, oracle boxes) refining the 305 fitted
     estimates that pass `net_mask_min_visible` made 2 of them correct and 19 wrong: ADD(S)-0.1d
-    0.310 > 0.276, Proj@5px 0.537 > 0.480; with the box's lateral position held too, one start
-    only, or the photometric or silhouette term alone, 0.266-0.288 (docs/refine.md). Its masks
-    turn a rotation that the box's translation makes right away from it."""
+    0.310 > 0.276, Proj@5px 0.537 > 0.480; with the box's lateral position held, the rotation
+    held, one start only, or the photometric or silhouette term alone, 0.266-0.288
+    (docs/refine.md)."""
     net_mask_colour: bool = True
     """With our network's masks, fuse each with the colour posterior of the image (`region.fuse`,
     the product of their odds: where the network is unsure, the colours decide, where the
