@@ -7,8 +7,15 @@ calibration on the views. Prints per object and angle the signed depth error (me
 quartiles, % of the depth), the share within the ADD-0.1d threshold, and the same share for the
 start (3 % too far) as the baseline of the same run. Needs the workspace's reconstructions and
 views files, and the dataset's GT (scoring only: no mesh is read).
+
+With `--results CSV` (another method's estimates, e.g. MegaPose's public LM-O CSV, bop_toolkit
+`bop_toolkit_lib/tests/data/results_sub/cnos-fastsammegapose_lmo-test_*.csv`): per object and
+bin of the estimate's own rotation error, the estimate's depth error beside the depth of the box
+fit from the estimate (its rotation held; the box alone, and weighed against the estimate as
+`eval --box-fit` does, `BoxFitter` at its defaults), both against the same open instances'
+GT boxes: whether the box would mend that method's depth, the estimate being the baseline.
 Run: .venv/bin/python benchmarks/box_fit_precision.py --workspace WS --dataset WS/lmo
-     [--obj 1,6,8] [--turns 0,5,10] [--min-visib 0.9]
+     [--obj 1,6,8] [--turns 0,5,10] [--min-visib 0.9] [--results CSV]
 """
 
 from __future__ import annotations
@@ -24,7 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.geometry.rotations import axis_angle_matrix
-from sgpose_cli.refine.box_fit import calibrate_box_depth, fit_translation, hull_points
+from sgpose_cli.bop.results import load_results
+from sgpose_cli.geometry.rotations import geodesic_deg
+from sgpose_cli.refine.box_fit import (BoxFitter, calibrate_box_depth, fit_translation,
+                                       hull_points)
 from sgpose_cli.splat.object_gaussian import load_object
 from sgpose_cli.views.views_file import load_views, views_path
 
@@ -42,6 +52,52 @@ def instances(ds: io.BopDataset, obj_id: int, min_visib: float, skip: set[int]) 
     return out
 
 
+def top_estimates(csv: Path, obj_id: int) -> dict:
+    """The highest-scored estimate of obj_id per (scene, image) of a BOP results CSV (mm)."""
+    best: dict = {}
+    for e in load_results(csv):
+        k = (e["scene_id"], e["im_id"])
+        if e["obj_id"] == obj_id and (k not in best or e["score"] > best[k]["score"]):
+            best[k] = e
+    return best
+
+
+def results_rows(ds: io.BopDataset, csv: Path, o: int, fitter: BoxFitter, min_visib: float,
+                 skip: set[int], diameter_m: float) -> np.ndarray:
+    """(rotation error deg, estimate's, box alone's and weighed fit's signed depth error %,
+    ADD-0.1d threshold %) per open instance of object o that the CSV estimates."""
+    best, rows = top_estimates(csv, o), []
+    for sc in ds.scene_ids("test"):
+        scene = load_scene(ds, "test", sc, need_info=True)
+        for im, insts in sorted(scene.gt.items()):
+            e = best.get((sc, im))
+            for g, info in zip(insts, scene.gt_info[im]):
+                if e is None or g["obj_id"] != o or info["visib_fract"] < min_visib or \
+                        im in skip:
+                    continue
+                K, zg = scene.camera[im]["cam_K"], float(g["cam_t_m2c"].ravel()[2]) / 1000.0
+                t = e["t"].ravel() / 1000.0
+                alone = fitter.depth_scale[o] * fit_translation(fitter.points[o], e["R"], t, K,
+                                                                info["bbox_visib"])[2]
+                fit = fitter.fit(o, e["R"], t, K, info["bbox_visib"])
+                weighed = t[2] if fit is None else fit[2]
+                rows.append([geodesic_deg(e["R"], g["cam_R_m2c"]),
+                             *((z / zg - 1) * 100 for z in (t[2], alone, weighed)),
+                             0.1 * diameter_m / zg * 100])
+    return np.array(rows).reshape(-1, 5)
+
+
+def print_results(o: int, r: np.ndarray) -> None:
+    """The --results table's rows of object o, by the estimate's rotation error."""
+    for lo, hi in ((0, 5), (5, 10), (10, 180)):
+        b = r[(r[:, 0] >= lo) & (r[:, 0] < hi)]
+        if not len(b):
+            continue
+        cells = "".join(f" {np.median(b[:, c]):>+7.2f} {np.mean(np.abs(b[:, c]) < b[:, 4]):>5.2f}"
+                        for c in (1, 2, 3))
+        print(f"{o:>6} {lo:>3}-{hi:<3} {len(b):>4}{cells}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--workspace", type=Path, required=True)
@@ -49,9 +105,14 @@ def main() -> None:
     ap.add_argument("--obj", default="1,6,8")
     ap.add_argument("--turns", default="0,5,10", help="rotation errors, degrees")
     ap.add_argument("--min-visib", type=float, default=0.9)
+    ap.add_argument("--results", type=Path, default=None,
+                    help="a BOP results CSV: its depths against the box fit's from them")
     a = ap.parse_args()
     ds = io.BopDataset(a.dataset)
     info = io.load_models_info(ds.root / "models" / "models_info.json")
+    if a.results is not None:
+        results_main(a, ds, info)
+        return
     print(f"{'object':>6} {'turn':>5} {'n':>4} {'median %':>9} {'quartiles %':>15} "
           f"{'within':>7} {'start within':>13}")
     for o in (int(v) for v in a.obj.split(",")):
@@ -74,6 +135,22 @@ def main() -> None:
                   f"{q[0]:>+7.2f}..{q[1]:>+6.2f} {np.mean(np.abs(e) < th):>7.2f} "
                   f"{np.mean(3.0 < th):>13.2f}")
         print(f"{'':>6} depth scale {scale:.4f} (calibrated on {len(views['selected'])} views)")
+
+
+def results_main(a, ds: io.BopDataset, info: dict) -> None:
+    """The --results mode: the CSV's depth against the box fit's from it, per object."""
+    print(f"{a.results.name}: signed depth error, median % and share within ADD-0.1d, of the "
+          f"estimate, the box alone and the weighed fit (its rotation held)")
+    print(f"{'object':>6} {'rot deg':<7} {'n':>4} {'estimate':>13} {'box alone':>13} "
+          f"{'weighed':>13}")
+    for o in (int(v) for v in a.obj.split(",")):
+        pts = hull_points(load_object(a.workspace, o).opaque)
+        views = load_views(views_path(a.workspace, o))
+        fitter = BoxFitter({o: pts}, {o: calibrate_box_depth(pts, views)})
+        r = results_rows(ds, a.results, o, fitter, a.min_visib,
+                         {rec["im_id"] for rec in views["selected"]},
+                         info[o]["diameter"] / 1000.0)
+        print_results(o, r)
 
 
 if __name__ == "__main__":
