@@ -30,9 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
-from sgpose_cli.geometry.rotations import axis_angle_matrix
 from sgpose_cli.bop.results import load_results
-from sgpose_cli.geometry.rotations import geodesic_deg
+from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
 from sgpose_cli.refine.box_fit import (BoxFitter, calibrate_box_depth, fit_translation,
                                        hull_points)
 from sgpose_cli.splat.object_gaussian import load_object
@@ -40,7 +39,8 @@ from sgpose_cli.views.views_file import load_views, views_path
 
 
 def instances(ds: io.BopDataset, obj_id: int, min_visib: float, skip: set[int]) -> list:
-    """(K, R, t m, bbox_visib) of the object's test instances at least min_visib visible."""
+    """(K, R, t m, bbox_visib, (scene, image)) of the object's test instances at least
+    min_visib visible."""
     out = []
     for sc in ds.scene_ids("test"):
         scene = load_scene(ds, "test", sc, need_info=True)
@@ -48,42 +48,36 @@ def instances(ds: io.BopDataset, obj_id: int, min_visib: float, skip: set[int]) 
             for g, info in zip(insts, scene.gt_info[im]):
                 if g["obj_id"] == obj_id and info["visib_fract"] >= min_visib and im not in skip:
                     out.append((scene.camera[im]["cam_K"], g["cam_R_m2c"],
-                                g["cam_t_m2c"].ravel() / 1000.0, info["bbox_visib"]))
+                                g["cam_t_m2c"].ravel() / 1000.0, info["bbox_visib"], (sc, im)))
     return out
 
 
-def top_estimates(csv: Path, obj_id: int) -> dict:
-    """The highest-scored estimate of obj_id per (scene, image) of a BOP results CSV (mm)."""
+def top_estimates(ests: list[dict], obj_id: int) -> dict:
+    """The highest-scored estimate of obj_id per (scene, image) of loaded BOP results (mm)."""
     best: dict = {}
-    for e in load_results(csv):
+    for e in ests:
         k = (e["scene_id"], e["im_id"])
         if e["obj_id"] == obj_id and (k not in best or e["score"] > best[k]["score"]):
             best[k] = e
     return best
 
 
-def results_rows(ds: io.BopDataset, csv: Path, o: int, fitter: BoxFitter, min_visib: float,
-                 skip: set[int], diameter_m: float) -> np.ndarray:
+def results_rows(insts: list, best: dict, o: int, fitter: BoxFitter, diameter_m: float
+                 ) -> np.ndarray:
     """(rotation error deg, estimate's, box alone's and weighed fit's signed depth error %,
-    ADD-0.1d threshold %) per open instance of object o that the CSV estimates."""
-    best, rows = top_estimates(csv, o), []
-    for sc in ds.scene_ids("test"):
-        scene = load_scene(ds, "test", sc, need_info=True)
-        for im, insts in sorted(scene.gt.items()):
-            e = best.get((sc, im))
-            for g, info in zip(insts, scene.gt_info[im]):
-                if e is None or g["obj_id"] != o or info["visib_fract"] < min_visib or \
-                        im in skip:
-                    continue
-                K, zg = scene.camera[im]["cam_K"], float(g["cam_t_m2c"].ravel()[2]) / 1000.0
-                t = e["t"].ravel() / 1000.0
-                alone = fitter.depth_scale[o] * fit_translation(fitter.points[o], e["R"], t, K,
-                                                                info["bbox_visib"])[2]
-                fit = fitter.fit(o, e["R"], t, K, info["bbox_visib"])
-                weighed = t[2] if fit is None else fit[2]
-                rows.append([geodesic_deg(e["R"], g["cam_R_m2c"]),
-                             *((z / zg - 1) * 100 for z in (t[2], alone, weighed)),
-                             0.1 * diameter_m / zg * 100])
+    ADD-0.1d threshold %) per instance of object o (`instances`) that best estimates."""
+    rows = []
+    for K, R_g, t_g, box, key in insts:
+        e = best.get(key)
+        if e is None:
+            continue
+        t = e["t"].ravel() / 1000.0
+        alone = fitter.depth_scale[o] * fit_translation(fitter.points[o], e["R"], t, K, box)[2]
+        fit = fitter.fit(o, e["R"], t, K, box)
+        weighed = t[2] if fit is None else fit[2]
+        rows.append([geodesic_deg(e["R"], R_g),
+                     *((z / t_g[2] - 1) * 100 for z in (t[2], alone, weighed)),
+                     0.1 * diameter_m / t_g[2] * 100])
     return np.array(rows).reshape(-1, 5)
 
 
@@ -123,7 +117,7 @@ def main() -> None:
         for deg in (float(v) for v in a.turns.split(",")):
             rng = np.random.default_rng(0)
             err, thr = [], []
-            for K, R, t, box in insts:
+            for K, R, t, box, _ in insts:
                 axis = rng.normal(size=3)
                 Rt = axis_angle_matrix(np.deg2rad(deg), axis / np.linalg.norm(axis)) @ R
                 z = scale * fit_translation(pts, Rt, t * 1.03, K, box)[2]
@@ -143,13 +137,13 @@ def results_main(a, ds: io.BopDataset, info: dict) -> None:
           f"estimate, the box alone and the weighed fit (its rotation held)")
     print(f"{'object':>6} {'rot deg':<7} {'n':>4} {'estimate':>13} {'box alone':>13} "
           f"{'weighed':>13}")
+    ests = load_results(a.results)
     for o in (int(v) for v in a.obj.split(",")):
         pts = hull_points(load_object(a.workspace, o).opaque)
         views = load_views(views_path(a.workspace, o))
         fitter = BoxFitter({o: pts}, {o: calibrate_box_depth(pts, views)})
-        r = results_rows(ds, a.results, o, fitter, a.min_visib,
-                         {rec["im_id"] for rec in views["selected"]},
-                         info[o]["diameter"] / 1000.0)
+        insts = instances(ds, o, a.min_visib, {rec["im_id"] for rec in views["selected"]})
+        r = results_rows(insts, top_estimates(ests, o), o, fitter, info[o]["diameter"] / 1000.0)
         print_results(o, r)
 
 
