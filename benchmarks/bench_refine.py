@@ -21,6 +21,11 @@ errors after, and the milliseconds per instance; then the success after refineme
 fraction of the instances (0.3-0.6, 0.6-0.9, 0.9-1). With `--masks network` the first
 instances' network masks, colour posteriors and the two fused are drawn to
 WS/refine_network_masks.png.
+With `--box fit,...` the masked rows also run after `eval --model --box-fit`'s first stage:
+the start's translation fitted to the instance's GT visible box (the oracle detection of
+`--oracle-boxes`) where the masks call the object unoccluded; `fit` leaves the fitted as
+fitted (the default of `eval --model --box-fit --refine`), `fit-refine` refines them,
+`fit-refine-fit` fits the box again at the refined rotation.
 With `--megapose CSV` (MegaPose's public LM-O estimates, bop_toolkit
 `bop_toolkit_lib/tests/data/results_sub/cnos-fastsammegapose_lmo-test_*.csv`), its top estimate
 per target of the chosen objects on every `--image-step`-th image is refined by `sgpose refine`
@@ -31,7 +36,7 @@ export (rendered from the same Gaussians, with depth), scored against the export
 clouds; `--depth off,on` adds the RGB-D refinement (median-depth step and ICP first).
 Run: .venv/bin/python benchmarks/bench_refine.py --workspace WS [--objects ape,cat,driller]
      [--per-object 20] [--starts 0/0,10/30,20/60] [--masks oracle,none,photometric]
-     [--depth off[,on]]
+     [--depth off[,on]] [--box off,fit,fit-refine,fit-refine-fit]
      [--dataset DIR --split test|train_pbr] [--cad] [--megapose CSV --image-step 4]
      [--set KEY=VALUE ...]
 """
@@ -53,7 +58,9 @@ from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
 from sgpose_cli.metrics.pose_error import add, adi
+from sgpose_cli.pipeline.eval_model import box_fitter
 from sgpose_cli.pipeline.refine import MaskSource, object_surfels
+from sgpose_cli.refine.box_fit import box_encloses_object
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.rgb import (Observation, Refined, mask_trust, projected_box,
@@ -64,6 +71,7 @@ from sgpose_cli.views.views_file import load_views, views_path
 OBJS = {"ape": 1, "can": 5, "cat": 6, "driller": 8, "eggbox": 10}
 SYMMETRIC = {10}
 NETWORK = {"network", "network-raw"}        # mask kinds read from the network (--model)
+BOX_MODES = ("off", "fit", "fit-refine", "fit-refine-fit")
 
 
 def instances(ws: Path, ds: io.BopDataset, obj: int, n: int, min_visib: float = 0.3,
@@ -105,6 +113,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
     rows, failures, sheet = [], [], []
     sp = a.split
     net = MaskSource(ds, sp, None, a.model) if NETWORK & set(a.masks.split(",")) else None
+    fitter = box_fitter(ws, objs, cfg) if a.box != "off" else None
     for o in objs:
         pts = models[o].pts[::max(1, len(models[o].pts) // 1000)]
         # with the network's masks, none of the images it trained on (for every row)
@@ -117,6 +126,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
             vis = io.read_mask(ds.mask_path(sp, scene.scene_id, im, k, visib=True))
             full = io.read_mask(ds.mask_path(sp, scene.scene_id, im, k))
             K = scene.camera[im]["cam_K"]
+            box = scene.gt_info[im][k]["bbox_visib"]
             dpath = ds.depth_path(sp, scene.scene_id, im)
             depth = (io.read_image(dpath).astype(np.float32) * scene.camera[im]["depth_scale"]
                      / 1000.0) if dpath.is_file() else None
@@ -124,8 +134,11 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                 rng = np.random.default_rng([o, im, k, si])
                 R0, t0 = perturb(R_g, t_g, deg, mm, rng)
                 ok0 = success(R0, t0, R_g, t_g, pts, info[o]["diameter"], o in SYMMETRIC)
-                for (src, s), mk, dm in itertools.product(surfels.items(), a.masks.split(","),
-                                                          a.depth.split(",")):
+                for (src, s), mk, dm, bx in itertools.product(
+                        surfels.items(), a.masks.split(","), a.depth.split(","),
+                        a.box.split(",")):
+                    if bx != "off" and (src != "gaussian" or mk in ("none", "photometric")):
+                        continue    # the box fit takes its gate from the masks
                     if dm == "on" and depth is None:
                         raise SystemExit(f"--depth on: {dpath} is missing")
                     # the same-run baselines: "photometric", no masks and no colour
@@ -145,14 +158,29 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                     obs = Observation(img, K, *m, depth, **mask_trust(c, source))
                     if mk == "network" and si == 0 and len(sheet) < 6 and src == "gaussian":
                         sheet.append(mask_panels(s[o], obs, R_g, t_g, full, cfg))
-                    r = Refined(R0, t0, float("nan")) if gated else \
-                        refine_pose(s[o], obs, [(R0, t0)], c, use_depth=dm == "on")
+                    # as eval --model --box-fit: the start's translation fitted to the oracle
+                    # detection box (the GT visible box) where the masks call it unoccluded
+                    fit = bx != "off" and m[0] is not None and box_encloses_object(
+                        box, img.shape[1::-1], float(m[0].sum()) / max(float(m[1].sum()), 1e-6),
+                        fitter.min_visible)
+                    tb = t0
+                    if fit:
+                        tb = fitter.fit(o, R0, t0, K, box)
+                        fit, tb = tb is not None, t0 if tb is None else tb
+                    if gated or (fit and bx == "fit"):   # "fit": the fitted left as fitted
+                        r = Refined(R0, tb, float("nan"))
+                    else:
+                        r = refine_pose(s[o], obs, [(R0, tb)], c, use_depth=dm == "on")
+                    if fit and bx == "fit-refine-fit":   # the box again at the refined rotation
+                        tr = fitter.fit(o, r.R, r.t, K, box)
+                        r = r if tr is None else Refined(r.R, tr, r.seconds)
                     ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
                                  o in SYMMETRIC)
                     if not ok and mk == "oracle" and len(failures) < 6:
                         failures.append(failure_overlay(img, K, r, R_g, t_g, models[o],
                                                         f"obj {o} im {im} {deg:g}/{mm:g}"))
-                    rows.append({"obj": o, "im": im, "src": src, "masks": mk, "depth": dm,
+                    rows.append({"obj": o, "im": im, "src": src,
+                                 "masks": mk if bx == "off" else f"{mk}+{bx}", "depth": dm,
                                  "start": f"{deg:g} deg / {mm:g} mm", "before": ok0,
                                  "after": ok,
                                  "rot": float(geodesic_deg(r.R, R_g)),
@@ -218,7 +246,7 @@ def cell_keys(rows: list[dict]) -> list[tuple]:
 def table(rows: list[dict], names: dict[int, str]) -> None:
     keys = cell_keys(rows)
     objs = sorted({r["obj"] for r in rows})
-    print(f"\n{'source':<9}{'masks':<12}{'depth':<6}{'start':<16}" +
+    print(f"\n{'source':<9}{'masks':<24}{'depth':<6}{'start':<16}" +
           "".join(f"{names[o]:>14}" for o in objs) + f"{'mean':>14}{'rot med':>9}{'mm med':>8}"
           f"{'ms':>7}{'gated':>7}")
     for src, mk, dm, st in keys:
@@ -227,7 +255,7 @@ def table(rows: list[dict], names: dict[int, str]) -> None:
         per = [[r for r in sel if r["obj"] == o] for o in objs]
         mean_b = np.mean([np.mean([r["before"] for r in rs]) for rs in per])
         mean_a = np.mean([np.mean([r["after"] for r in rs]) for rs in per])
-        print(f"{src:<9}{mk:<12}{dm:<6}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
+        print(f"{src:<9}{mk:<24}{dm:<6}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
               f"{mean_b:>8.2f}>{mean_a:.2f}{np.median([r['rot'] for r in sel]):>9.1f}"
               f"{np.median([r['mm'] for r in sel]):>8.1f}{np.median([r['ms'] for r in sel]):>7.0f}"
               f"{np.mean([r['gated'] for r in sel]):>7.2f}")
@@ -239,7 +267,7 @@ VISIB_BINS = ((0.3, 0.6), (0.6, 0.9), (0.9, 1.01))
 def by_visibility(rows: list[dict]) -> None:
     """Success after refinement per visible fraction of the instances (where it fails)."""
     heads = [f"visib {lo:.1f}-{min(hi, 1.0):.1f}" for lo, hi in VISIB_BINS]
-    print(f"\nby visible fraction: success after (instances)\n{'source':<9}{'masks':<12}"
+    print(f"\nby visible fraction: success after (instances)\n{'source':<9}{'masks':<24}"
           f"{'depth':<6}{'start':<16}" + "".join(f"{h:>16}" for h in heads))
     for key in cell_keys(rows):
         sel = [r for r in rows if (r["src"], r["masks"], r["depth"], r["start"]) == key]
@@ -247,7 +275,7 @@ def by_visibility(rows: list[dict]) -> None:
         for lo, hi in VISIB_BINS:
             b = [r["after"] for r in sel if lo <= r["visib"] < hi]
             cells.append(f"{np.mean(b):.2f} ({len(b)})" if b else "-")
-        print(f"{key[0]:<9}{key[1]:<12}{key[2]:<6}{key[3]:<16}" +
+        print(f"{key[0]:<9}{key[1]:<24}{key[2]:<6}{key[3]:<16}" +
               "".join(f"{c:>16}" for c in cells))
 
 
@@ -324,6 +352,11 @@ def main() -> None:
                          "comma-separated")
     ap.add_argument("--model", type=Path, default=None,
                     help="WS/pose/NAME: the network's masks on each perturbed pose's box")
+    ap.add_argument("--box", default="off",
+                    help="off, fit (the start's translation fitted to the GT visible box, the "
+                         "oracle detection, as eval --model --box-fit, the fitted left as "
+                         "fitted), fit-refine (then refined), fit-refine-fit (then fitted "
+                         "again at the refined rotation), comma-separated; with masks only")
     ap.add_argument("--depth", default="off", help="off, on or off,on (RGB-D needs depth/)")
     ap.add_argument("--split", default="test", help="test (real) or an export's train_pbr")
     ap.add_argument("--threshold", type=float, default=None,
@@ -335,6 +368,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a RefineConfig value, e.g. depth_weight=0 (repeatable)")
     a = ap.parse_args()
+    if set(a.box.split(",")) - set(BOX_MODES):
+        ap.error(f"--box: one of {', '.join(BOX_MODES)}")
     if NETWORK & set(a.masks.split(",")) and a.model is None:
         ap.error("--masks network needs --model WS/pose/NAME")
     try:

@@ -107,19 +107,26 @@ def box_fit_estimate(fitter: BoxFitter, e: dict, box, K: np.ndarray, o: int,
 
 
 def make_box_fitter(ctx: StepContext, classes: list[int]) -> BoxFitter:
-    """The box fitter of `eval --model --box-fit`: every class's opaque surfel centres from the
-    workspace (exit 3 naming a missing reconstruction), the depth scale calibrated on its
-    views file (1 without one), the gate from the refine config (`box_min_visible`)."""
-    from sgpose_cli.refine.box_fit import calibrate_box_depth, hull_points
+    """The box fitter of `eval --model --box-fit`, with the refine config resolved from the
+    workspace (`box_fitter`)."""
     from sgpose_cli.refine.config import RefineConfig
-    from sgpose_cli.splat.object_gaussian import load_object
     from sgpose_cli.steps.config import resolve_checked
 
-    cfg = resolve_checked("refine", RefineConfig(), {}, ctx.workspace, ctx.log)
+    return box_fitter(ctx.workspace, classes,
+                      resolve_checked("refine", RefineConfig(), {}, ctx.workspace, ctx.log))
+
+
+def box_fitter(workspace: Path, classes: list[int], cfg) -> BoxFitter:
+    """Every class's opaque surfel centres from the workspace (exit 3 naming a missing
+    reconstruction), the depth scale calibrated on its views file (1 without one), the gate
+    and weights from the RefineConfig cfg (`box_min_visible`, `box_noise_px`, ...)."""
+    from sgpose_cli.refine.box_fit import calibrate_box_depth, hull_points
+    from sgpose_cli.splat.object_gaussian import load_object
+
     points, scale = {}, {}
     for o in classes:
-        points[o] = hull_points(load_object(ctx.workspace, o).opaque)
-        vf = views_path(ctx.workspace, o)
+        points[o] = hull_points(load_object(workspace, o).opaque)
+        vf = views_path(workspace, o)
         scale[o] = calibrate_box_depth(points[o], load_views(vf)) if vf.is_file() else 1.0
     return BoxFitter(points, scale, cfg.box_min_visible, cfg.box_noise_px, cfg.box_prior_px,
                      cfg.box_prior_depth)
