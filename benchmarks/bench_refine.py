@@ -13,9 +13,11 @@ the network's depth kept unless `net_mask_depth`, fused with the colour posterio
 `network-raw` the same masks unfused, `net_mask_colour` false; an instance whose network
 masks call it occluded, `net_mask_min_visible`, keeps its start as there, and the `gated`
 column gives their share). The baseline in the same run is the
-perturbed pose itself (no refinement); the CAD upper bound refines with surfels sampled on the
-GT meshes (`metrics/cad_surfels.py`, threshold calibrated on the same views) from the same
-starts. Success: ADD(S) < 0.1 d against the
+perturbed pose itself (no refinement), and the last column the held-depth ceiling: the
+success of the start's depth with the rotation and projected centre exact (what a refiner
+that keeps the depth, as with the network's masks or none, can reach); the CAD upper bound
+refines with surfels sampled on the GT meshes (`metrics/cad_surfels.py`, threshold calibrated
+on the same views) from the same starts. Success: ADD(S) < 0.1 d against the
 GT mesh (scoring only). Prints success before / after, the median rotation and translation
 errors after, and the milliseconds per instance; then the success after refinement per visible
 fraction of the instances (0.3-0.6, 0.6-0.9, 0.9-1). With `--masks network` the first
@@ -134,6 +136,10 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                 rng = np.random.default_rng([o, im, k, si])
                 R0, t0 = perturb(R_g, t_g, deg, mm, rng)
                 ok0 = success(R0, t0, R_g, t_g, pts, info[o]["diameter"], o in SYMMETRIC)
+                # what a refiner that holds the depth can reach at best: the rotation and the
+                # projected centre exact, the start's depth kept
+                ceil = success(R_g, t_g * (t0[2] / t_g[2]), R_g, t_g, pts, info[o]["diameter"],
+                               o in SYMMETRIC)
                 for (src, s), mk, dm, bx in itertools.product(
                         surfels.items(), a.masks.split(","), a.depth.split(","),
                         a.box.split(",")):
@@ -182,7 +188,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                     rows.append({"obj": o, "im": im, "src": src,
                                  "masks": mk if bx == "off" else f"{mk}+{bx}", "depth": dm,
                                  "start": f"{deg:g} deg / {mm:g} mm", "before": ok0,
-                                 "after": ok,
+                                 "after": ok, "ceiling": ceil,
                                  "rot": float(geodesic_deg(r.R, R_g)),
                                  "mm": float(np.linalg.norm(r.t - t_g) * 1000),
                                  "ms": r.seconds * 1000, "gated": gated,
@@ -248,7 +254,7 @@ def table(rows: list[dict], names: dict[int, str]) -> None:
     objs = sorted({r["obj"] for r in rows})
     print(f"\n{'source':<9}{'masks':<24}{'depth':<6}{'start':<16}" +
           "".join(f"{names[o]:>14}" for o in objs) + f"{'mean':>14}{'rot med':>9}{'mm med':>8}"
-          f"{'ms':>7}{'gated':>7}")
+          f"{'ms':>7}{'gated':>7}{'held-depth ceiling':>20}")
     for src, mk, dm, st in keys:
         sel = [r for r in rows if (r["src"], r["masks"], r["depth"], r["start"]) ==
                (src, mk, dm, st)]
@@ -258,7 +264,8 @@ def table(rows: list[dict], names: dict[int, str]) -> None:
         print(f"{src:<9}{mk:<24}{dm:<6}{st:<16}" + "".join(f"{cell(rs):>14}" for rs in per) +
               f"{mean_b:>8.2f}>{mean_a:.2f}{np.median([r['rot'] for r in sel]):>9.1f}"
               f"{np.median([r['mm'] for r in sel]):>8.1f}{np.median([r['ms'] for r in sel]):>7.0f}"
-              f"{np.mean([r['gated'] for r in sel]):>7.2f}")
+              f"{np.mean([r['gated'] for r in sel]):>7.2f}"
+              f"{np.mean([np.mean([r['ceiling'] for r in rs]) for rs in per]):>20.2f}")
 
 
 VISIB_BINS = ((0.3, 0.6), (0.6, 0.9), (0.9, 1.01))
