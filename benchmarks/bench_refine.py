@@ -60,9 +60,8 @@ from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
 from sgpose_cli.metrics.pose_error import add, adi
-from sgpose_cli.pipeline.eval_model import box_fitter
+from sgpose_cli.pipeline.eval_model import box_fit_estimate, box_fitter
 from sgpose_cli.pipeline.refine import MaskSource, object_surfels
-from sgpose_cli.refine.box_fit import box_encloses_object
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.rgb import (Observation, Refined, mask_trust, projected_box,
@@ -164,22 +163,20 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                     obs = Observation(img, K, *m, depth, **mask_trust(c, source))
                     if mk == "network" and si == 0 and len(sheet) < 6 and src == "gaussian":
                         sheet.append(mask_panels(s[o], obs, R_g, t_g, full, cfg))
-                    # as eval --model --box-fit: the start's translation fitted to the oracle
-                    # detection box (the GT visible box) where the masks call it unoccluded
-                    fit = bx != "off" and m[0] is not None and box_encloses_object(
-                        box, img.shape[1::-1], float(m[0].sum()) / max(float(m[1].sum()), 1e-6),
-                        fitter.min_visible)
-                    tb = t0
-                    if fit:
-                        tb = fitter.fit(o, R0, t0, K, box)
-                        fit, tb = tb is not None, t0 if tb is None else tb
+                    # eval --model --box-fit's own step: the start's translation fitted to the
+                    # oracle detection box (the GT visible box) where the masks call it unoccluded
+                    e = {"R": R0, "t": t0 * 1000.0, "roi": {"vis": m[0], "full": m[1]},
+                         "time_s": 0.0}
+                    if bx != "off" and m[0] is not None:
+                        box_fit_estimate(fitter, e, box, K, o, img.shape[1::-1])
+                    fit, tb = bool(e.get("box_fitted")), e["t"] / 1000.0
                     if gated or (fit and bx == "fit"):   # "fit": the fitted left as fitted
                         r = Refined(R0, tb, float("nan"))
                     else:
                         r = refine_pose(s[o], obs, [(R0, tb)], c, use_depth=dm == "on")
                     if fit and bx == "fit-refine-fit":   # the box again at the refined rotation
                         tr = fitter.fit(o, r.R, r.t, K, box)
-                        r = r if tr is None else Refined(r.R, tr, r.seconds)
+                        r = r if tr is None else replace(r, t=tr)
                     ok = success(r.R, r.t, R_g, t_g, pts, info[o]["diameter"],
                                  o in SYMMETRIC)
                     if not ok and mk == "oracle" and len(failures) < 6:

@@ -32,9 +32,9 @@ from sgpose_cli.bop import io
 from sgpose_cli.bop.dataset import load_scene
 from sgpose_cli.bop.results import load_results
 from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg
-from sgpose_cli.refine.box_fit import (BoxFitter, calibrate_box_depth, fit_translation,
-                                       hull_points)
-from sgpose_cli.splat.object_gaussian import load_object
+from sgpose_cli.pipeline.eval_model import box_fitter
+from sgpose_cli.refine.box_fit import BoxFitter, fit_translation
+from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.views.views_file import load_views, views_path
 
 
@@ -110,9 +110,9 @@ def main() -> None:
     print(f"{'object':>6} {'turn':>5} {'n':>4} {'median %':>9} {'quartiles %':>15} "
           f"{'within':>7} {'start within':>13}")
     for o in (int(v) for v in a.obj.split(",")):
-        pts = hull_points(load_object(a.workspace, o).opaque)
+        fitter = box_fitter(a.workspace, [o], RefineConfig())
+        pts, scale = fitter.points[o], fitter.depth_scale[o]
         views = load_views(views_path(a.workspace, o))
-        scale = calibrate_box_depth(pts, views)
         insts = instances(ds, o, a.min_visib, {r["im_id"] for r in views["selected"]})
         for deg in (float(v) for v in a.turns.split(",")):
             rng = np.random.default_rng(0)
@@ -139,9 +139,8 @@ def results_main(a, ds: io.BopDataset, info: dict) -> None:
           f"{'weighed':>13}")
     ests = load_results(a.results)
     for o in (int(v) for v in a.obj.split(",")):
-        pts = hull_points(load_object(a.workspace, o).opaque)
+        fitter = box_fitter(a.workspace, [o], RefineConfig())
         views = load_views(views_path(a.workspace, o))
-        fitter = BoxFitter({o: pts}, {o: calibrate_box_depth(pts, views)})
         insts = instances(ds, o, a.min_visib, {rec["im_id"] for rec in views["selected"]})
         r = results_rows(insts, top_estimates(ests, o), o, fitter, info[o]["diameter"] / 1000.0)
         print_results(o, r)
