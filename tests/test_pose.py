@@ -53,6 +53,54 @@ def test_checkpoint_resumes_to_the_same_next_loss(example_export, tmp_path):
     assert [r["loss"] for r in t2.log] == [r["loss"] for r in ref.log]
 
 
+def test_the_weights_moving_average_is_its_reference_and_resumes(example_export, tmp_path):
+    from sgpose_cli.pipeline.train_pose import write_outputs
+    from sgpose_cli.pose.infer import load_model
+    from sgpose_cli.pose.train import ema_decay_at
+
+    root = example_export / "bop/example"
+    plain = PoseTraining(root, tmp_path / "plain", _cfg(iterations=12), [1, 2])
+    plain.train()
+    cfg = _cfg(iterations=12, checkpoint_every=5, ema_decay=0.6)
+    snaps = []
+    tr = PoseTraining(root, tmp_path / "ema", cfg, [1, 2])
+    tr.train(lambda rec: snaps.append([p.detach().double().clone()
+                                       for p in tr.net.parameters()]))
+    # the average is a shadow: the training itself is the plain run's
+    assert [r["loss"] for r in tr.log] == [r["loss"] for r in plain.log]
+    ref = [p.clone() for p in snaps[0]]
+    for n, cur in enumerate(snaps[1:], start=1):
+        d = ema_decay_at(n, 0.6)
+        ref = [d * a + (1 - d) * c for a, c in zip(ref, cur)]
+    out = list(tr.output_net().parameters())
+    assert tr.output_net() is not tr.net
+    for a, r in zip(out, ref):
+        assert torch.allclose(a.detach().double(), r, atol=1e-6)
+    assert max(float((a - b).detach().abs().max())
+               for a, b in zip(out, tr.net.parameters())) > 1e-4
+    assert ema_decay_at(1, 0.6) == pytest.approx(2 / 11) and ema_decay_at(10 ** 6, 0.6) == 0.6
+
+    class Stop(Exception):
+        pass
+
+    def stop(rec):
+        if rec["it"] == 11:
+            raise Stop
+    t1 = PoseTraining(root, tmp_path / "b", cfg, [1, 2])
+    with pytest.raises(Stop):
+        t1.train(stop)
+    t2 = PoseTraining(root, tmp_path / "b", cfg, [1, 2])
+    assert t2.resumed_at == 10
+    t2.train()
+    for a, b in zip(t2.output_net().parameters(), out):
+        assert torch.equal(a, b)
+    # model.pt takes the average
+    write_outputs(tmp_path / "ema", tr, cfg, [1, 2], set())
+    saved = load_model(tmp_path / "ema/model.pt").net.state_dict()
+    for k, v in tr.output_net().state_dict().items():
+        assert torch.equal(saved[k], v), k
+
+
 def test_a_checkpoint_of_another_config_is_kept_aside(example_export, tmp_path):
     root = example_export / "bop/example"
     PoseTraining(root, tmp_path / "c", _cfg(iterations=5, checkpoint_every=5), [1, 2]).train()

@@ -138,7 +138,7 @@ def write_outputs(out: Path, tr, cfg: PoseConfig, classes: list[int],
     from sgpose_cli.pose.infer import save_model
 
     # real images trained on: train_real's, and those train_pbr's backgrounds were cut from
-    save_model(out / "model.pt", tr.net, cfg, classes, tr.models,
+    save_model(out / "model.pt", tr.output_net(), cfg, classes, tr.models,
                {(i.scene, i.im_id) for i in tr.real} | bg_sources)
     atomic_write_text(out / "config.toml", to_toml("train-pose", dataclasses.asdict(cfg)))
     atomic_write_text(out / "log.json", json.dumps({"train": tr.log, "val": tr.val_log,

@@ -38,6 +38,11 @@ class PoseConfig:
     """AdamW learning rate (from scratch)."""
     weight_decay: float = 1e-4
     """AdamW weight decay."""
+    ema_decay: float = 0.0
+    """Decay of an exponential moving average of the weights, which model.pt and the validation
+    curve then take instead of the last iteration's (0: the last weights; ckpt/last.pt always
+    holds both). After n updates the decay is min(ema_decay, (1 + n) / (10 + n)), so the
+    average covers about the last n / 9 iterations until the cap."""
     pm_weight: float = 10.0
     """Weight of the point-matching (rotation) loss, points in metres; the other terms keep
     weight 1. GDRNPP's 1 (with an ImageNet-pretrained backbone) leaves the rotation near
@@ -103,6 +108,7 @@ class PoseConfig:
                  ("batch", self.batch >= 1, "at least 1"),
                  ("iterations", self.iterations >= 1, "at least 1"),
                  ("lr", self.lr > 0, "> 0"), ("weight_decay", self.weight_decay >= 0, ">= 0"),
+                 ("ema_decay", 0 <= self.ema_decay < 1, "in [0, 1)"),
                  ("pm_weight", self.pm_weight >= 0, ">= 0"),
                  ("flat_frac", 0 <= self.flat_frac <= 1, "in [0, 1]"),
                  ("real_ratio", 0 <= self.real_ratio <= 1, "in [0, 1]"),

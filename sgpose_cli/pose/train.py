@@ -21,6 +21,7 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel
 
 from sgpose_cli import devices, torch_files
 from sgpose_cli.bop import io
@@ -43,6 +44,22 @@ def lr_factor(it: int, cfg: PoseConfig) -> float:
     if it <= start:
         return 1.0
     return 0.5 * (1 + math.cos(math.pi * (it - start) / max(1.0, cfg.iterations - start)))
+
+
+def ema_decay_at(n: int, cap: float) -> float:
+    """The averaging decay after n updates: min(cap, (1 + n) / (10 + n)), the num_updates
+    warm-up of TensorFlow's `tf.train.ExponentialMovingAverage`, so the first weights fade."""
+    return min(cap, (1.0 + n) / (10.0 + n))
+
+
+def averaged(net: torch.nn.Module, cap: float) -> AveragedModel:
+    """An exponential moving average of net's parameters (`ema_decay_at`), torch's
+    AveragedModel with a foreach update (its buffers follow net's)."""
+    @torch.no_grad()
+    def update(avg: list[torch.Tensor], cur: list[torch.Tensor], n: torch.Tensor) -> None:
+        # one kernel over every tensor, as torch's own get_ema_multi_avg_fn
+        torch._foreach_lerp_(avg, cur, 1.0 - ema_decay_at(int(n), cap))
+    return AveragedModel(net, multi_avg_fn=update)
 
 
 def net_shape(cfg: PoseConfig, n_classes: int) -> NetShape:
@@ -111,6 +128,8 @@ class PoseTraining:
         # fused: one kernel over every tensor (the per-tensor loop cost 14 ms of a 200 ms step)
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr,
                                      weight_decay=cfg.weight_decay, fused=True)
+        # the weights' moving average (cfg.ema_decay), a copy beside the trained network
+        self.ema = averaged(self.net, cfg.ema_decay) if cfg.ema_decay > 0 else None
         self.it, self.elapsed, self.log, self.val_log = 0, 0.0, [], []
         self.ckpt = ckpt_file(self.out)
         self.set_aside: Path | None = None
@@ -165,6 +184,8 @@ class PoseTraining:
             return 0
         self.net.load_state_dict(st["net"])
         self.opt.load_state_dict(st["opt"])
+        if self.ema is not None:
+            self.ema.load_state_dict(st["ema"])
         self.it, self.elapsed, self.log, self.val_log = st["it"], st["elapsed"], st["log"], \
             st["val"]
         return self.it
@@ -173,10 +194,16 @@ class PoseTraining:
         """Checkpoint the run atomically (rank 0 only under torchrun)."""
         if not distributed.is_main():
             return
+        ema = {} if self.ema is None else {"ema": self.ema.state_dict()}
         torch_files.save(self.ckpt, {"it": self.it, "elapsed": self.elapsed, "log": self.log,
                                      "val": self.val_log, "net": self.net.state_dict(),
-                                     "opt": self.opt.state_dict(),
+                                     "opt": self.opt.state_dict(), **ema,
                                      "hash": config_hash(self.cfg, self.classes)})
+
+    def output_net(self) -> torch.nn.Module:
+        """The network model.pt and the validation take: the weights' moving average with
+        cfg.ema_decay, else the trained network itself."""
+        return self.net if self.ema is None else self.ema.module
 
     def _draw(self, it: int) -> tuple[RoiDataset, list[int], list[int]]:
         """Iteration it's dataset, and this rank's share of its sample indices and
@@ -216,6 +243,8 @@ class PoseTraining:
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
+        if self.ema is not None:
+            self.ema.update_parameters(self.net)
         vals = distributed.all_sum(torch.stack([loss, *terms.values()]).detach()) / size
         return {"it": it, "loss": float(vals[0]),
                 **{k: float(v) for k, v in zip(terms, vals[1:].tolist())}}
@@ -225,14 +254,15 @@ class PoseTraining:
         """ADD-0.1d recall (Patch-PnP) and mean rotation error on the held-back instances."""
         if not self.val:
             return {}
-        self.net.eval()
+        net = self.output_net()
+        net.eval()
         idx = list(range(min(max_items, len(self.val))))
         hits, errs = [], []
         for i0 in range(0, len(idx), 16):
             batch = self.ds_val.batch(idx[i0:i0 + 16], None)
             with devices.autocast(self.dev, self.cfg.cpu_bf16):
-                out = self.net(batch.roi.to(self.dev), batch.coord2d.to(self.dev),
-                               batch.cls.to(self.dev))
+                out = net(batch.roi.to(self.dev), batch.coord2d.to(self.dev),
+                          batch.cls.to(self.dev))
             R, t = predicted_pose({k: v.float().cpu() for k, v in out.items()}, batch)
             for b in range(len(R)):
                 m = self.models[self.classes[int(batch.cls[b])]]
