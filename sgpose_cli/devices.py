@@ -101,6 +101,9 @@ RUNTIME_KEYS = ("device", "loader_workers", "loader_cache_mb")
 """Config keys that say where and how fast a run computes, not what: never hashed."""
 
 
-def hashed(values: dict) -> dict:
-    """A config's values without RUNTIME_KEYS (what parameter hashes and markers hold)."""
-    return {k: v for k, v in values.items() if k not in RUNTIME_KEYS}
+def hashed(values: dict, neutral: dict | None = None) -> dict:
+    """A config's values without RUNTIME_KEYS, nor the keys of neutral where they hold its
+    value (what parameter hashes and markers hold)."""
+    neutral = neutral or {}
+    return {k: v for k, v in values.items()
+            if k not in RUNTIME_KEYS and not (k in neutral and v == neutral[k])}

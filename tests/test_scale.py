@@ -85,6 +85,23 @@ def test_device_is_not_hashed_and_a_checkpoint_resumes_under_another_setting(
     assert res.json()["units"][0]["status"] == "skipped"
 
 
+def test_a_later_key_at_its_neutral_value_is_not_hashed():
+    import dataclasses
+    import hashlib
+    import json
+
+    from sgpose_cli.pose.config import NEUTRAL
+
+    cfg = _cfg(device="cpu")
+    before = {k: v for k, v in devices.hashed(dataclasses.asdict(cfg)).items()
+              if k not in NEUTRAL}         # the config as it was before those keys existed
+    blob = json.dumps([before, [1]], sort_keys=True, default=str)
+    assert config_hash(cfg, [1]) == hashlib.sha256(blob.encode()).hexdigest()[:16]
+    assert "ema_decay" not in devices.hashed(dataclasses.asdict(cfg), NEUTRAL)
+    assert devices.hashed(dataclasses.asdict(_cfg(ema_decay=0.99)), NEUTRAL)["ema_decay"] == 0.99
+    assert config_hash(_cfg(ema_decay=0.99), [1]) != config_hash(cfg, [1])
+
+
 def test_loader_processes_give_the_thread_loaders_losses(example_export, tmp_path):
     root = example_export / "bop/example"
     a = PoseTraining(root, tmp_path / "a", _cfg(iterations=6), [1, 2])

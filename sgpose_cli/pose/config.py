@@ -124,6 +124,12 @@ class PoseConfig:
         return rule_problems(self, rules)
 
 
+NEUTRAL: dict = {"ema_decay": 0.0}
+"""Keys added after runs were trained, at the value that computes what training did before
+them: left out of the parameter hashes there (`devices.hashed`), so that adding one leaves
+finished runs done and checkpoints resumable."""
+
+
 PRESETS: dict[str, dict] = {
     "tiny": {"preset": "tiny", "in_res": 64, "widths": (16, 32, 64, 128), "head_ch": 16,
              "pnp_ch": 16, "fc": (64, 32), "regions": 8, "batch": 4, "iterations": 20,

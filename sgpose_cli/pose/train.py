@@ -28,7 +28,7 @@ from sgpose_cli.bop import io
 from sgpose_cli.errors import InvalidInputError, UsageError
 from sgpose_cli.geometry.rotations import geodesic_deg
 from sgpose_cli.pose import distributed
-from sgpose_cli.pose.config import PoseConfig
+from sgpose_cli.pose.config import NEUTRAL, PoseConfig
 from sgpose_cli.pose.data import (RoiBatch, RoiDataset, index_instances, load_models,
                                   real_backgrounds)
 from sgpose_cli.pose.losses import gdrn_losses, predicted_pose
@@ -70,8 +70,8 @@ def net_shape(cfg: PoseConfig, n_classes: int) -> NetShape:
 
 def config_hash(cfg: PoseConfig, classes: list[int]) -> str:
     """Short sha256 of what a run computes (not where: `devices.hashed`)."""
-    blob = json.dumps([devices.hashed(dataclasses.asdict(cfg)), classes], sort_keys=True,
-                      default=str)
+    blob = json.dumps([devices.hashed(dataclasses.asdict(cfg), NEUTRAL), classes],
+                      sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
