@@ -42,7 +42,8 @@ class PoseConfig:
     """Decay of an exponential moving average of the weights, which model.pt and the validation
     curve then take instead of the last iteration's (0: the last weights; ckpt/last.pt always
     holds both). After n updates the decay is min(ema_decay, (1 + n) / (10 + n)), so the
-    average covers about the last n / 9 iterations until the cap."""
+    average covers about the last n / 9 iterations until the cap. On LM-O at lite's 24,000
+    iterations 0.9998 gave ADD(S)-0.1d 0.197 against the last weights' 0.200 (docs/pose.md)."""
     pm_weight: float = 10.0
     """Weight of the point-matching (rotation) loss, points in metres; the other terms keep
     weight 1. GDRNPP's 1 (with an ImageNet-pretrained backbone) leaves the rotation near
