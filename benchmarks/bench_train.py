@@ -9,8 +9,11 @@ runs went: where it is high, compare rounds, not single runs. Last, the step's c
 floating-point work of one step (torch's FlopCounterMode over the network's forward and
 backward), the rate the step reaches, and this machine's rate on a plain float32 matrix
 product (2 threads, measured just after): how far a faster step at the same work could go.
-On a CPU with native bf16 (`devices.cpu_native_bf16`) a third row trains this tree with
-`cpu_bf16` (bf16 autocast of the forward pass), its loss curve compared with the baseline's.
+A third row trains this tree with `ema_decay` 0.9998 (the weights' moving average, updated
+every step; its loss curve must be this tree's; the step split below also times one
+update alone, the steadier reading of its cost). On a CPU with native bf16
+(`devices.cpu_native_bf16`) a fourth row trains this tree with `cpu_bf16` (bf16 autocast of
+the forward pass), its loss curve compared with the baseline's.
 
 Data: an export of the example dataset's two objects (made first), or `--dataset DIR`.
 Run: .venv/bin/python benchmarks/bench_train.py [--baseline REV] [--iterations 120]
@@ -39,9 +42,8 @@ import torch
 from sgpose_cli.pose.config import pose_preset
 from sgpose_cli.pose.train import PoseTraining
 root, preset, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
-cfg = replace(pose_preset(preset), iterations=n, val_every=10 ** 6, checkpoint_every=10 ** 6)
-if sys.argv[4:] == ["bf16"]:
-    cfg = replace(cfg, cpu_bf16=True)
+cfg = replace(pose_preset(preset), iterations=n, val_every=10 ** 6, checkpoint_every=10 ** 6,
+              **json.loads(sys.argv[4]))
 tr = PoseTraining(root, Path(tempfile.mkdtemp()), cfg, [1, 2])
 torch.set_num_threads(cfg.threads)
 t = time.perf_counter()
@@ -68,11 +70,12 @@ def export(ws: Path) -> Path:
     return ws / "bop" / "example"
 
 
-def run(tree: Path, dataset: Path, preset: str, n: int, bf16: bool = False) -> dict:
+def run(tree: Path, dataset: Path, preset: str, n: int, values: dict | None = None) -> dict:
+    """One training run of tree's code, with values replaced in the preset's config."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     ticks = cpu_ticks()
     p = subprocess.run([sys.executable, "-c", CHILD, str(dataset), preset, str(n),
-                        *(["bf16"] if bf16 else [])],
+                        json.dumps(values or {})],
                        capture_output=True, text=True, env=env, cwd=tree)
     assert p.returncode == 0, p.stderr[-2000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
@@ -89,7 +92,7 @@ def step_split(dataset: Path, preset: str) -> dict:
     import torch
 
     from sgpose_cli.pose.config import pose_preset
-    from sgpose_cli.pose.train import PoseTraining
+    from sgpose_cli.pose.train import PoseTraining, averaged
     cfg = replace(pose_preset(preset), iterations=20)
     tr = PoseTraining(dataset, Path(tempfile.mkdtemp()), cfg, [1, 2])
     torch.set_num_threads(cfg.threads)
@@ -105,7 +108,13 @@ def step_split(dataset: Path, preset: str) -> dict:
     for i in range(5):
         tr.step(i + 4, batches[i + 3])
     step_ms = 1000 * (time.perf_counter() - t) / 5
-    return {"load_ms": 1000 * load, "warm_ms": 1000 * warm, "step_ms": step_ms,
+    ema = averaged(tr.net, 0.9998)          # what ema_decay adds to a step: one update
+    ema.update_parameters(tr.net)
+    t = time.perf_counter()
+    for _ in range(5):
+        ema.update_parameters(tr.net)
+    ema_ms = 1000 * (time.perf_counter() - t) / 5
+    return {"load_ms": 1000 * load, "warm_ms": 1000 * warm, "step_ms": step_ms, "ema_ms": ema_ms,
             **step_ceiling(tr, batches[0], step_ms)}
 
 
@@ -147,15 +156,14 @@ def main() -> None:
     subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-q", str(old),
                     a.baseline], check=True)
     try:
-        res: dict[str, list] = {"baseline": [], "this tree": []}
-        if bf16:
-            res["this tree, cpu_bf16"] = []
+        # this tree's rows: the defaults, then options that cost or save time per step
+        rows = {"this tree": {}, "this tree, ema_decay 0.9998": {"ema_decay": 0.9998},
+                **({"this tree, cpu_bf16": {"cpu_bf16": True}} if bf16 else {})}
+        res: dict[str, list] = {"baseline": [], **{k: [] for k in rows}}
         for _ in range(a.repeats):
             res["baseline"].append(run(old, dataset, a.preset, a.iterations))
-            res["this tree"].append(run(REPO, dataset, a.preset, a.iterations))
-            if bf16:
-                res["this tree, cpu_bf16"].append(run(REPO, dataset, a.preset, a.iterations,
-                                                      bf16=True))
+            for k, values in rows.items():
+                res[k].append(run(REPO, dataset, a.preset, a.iterations, values))
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(old)])
     base = min(r["s_per_it"] for r in res["baseline"])
@@ -183,7 +191,8 @@ def main() -> None:
     print(f"this tree, one step: batch loading {sp['load_ms']:.0f} ms on one thread "
           f"({sp['warm_ms']:.0f} ms from cached windows), "
           f"forward + loss + backward + AdamW {sp['step_ms']:.0f} ms on "
-          f"{__import__('torch').get_num_threads()} threads")
+          f"{__import__('torch').get_num_threads()} threads; the weights' moving average "
+          f"(ema_decay) {sp['ema_ms']:.1f} ms more per step")
     print(f"ceiling: {sp['gflop']:.1f} GFLOP per step (forward + backward), {sp['step_gflops']:.0f}"
           f" GFLOP/s in the step against {sp['gemm_gflops']:.0f} GFLOP/s of a float32 1024^3 "
           f"matrix product on the same threads ({sp['step_gflops'] / sp['gemm_gflops']:.0%})")

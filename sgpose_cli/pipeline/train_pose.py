@@ -16,7 +16,7 @@ from sgpose_cli.bop.dataset import dataset_obj_names
 from sgpose_cli.errors import InvalidInputError
 from sgpose_cli.pipeline.common import StepContext, StepRun, resolve_objs
 from sgpose_cli.pose import distributed
-from sgpose_cli.pose.config import NEUTRAL, PoseConfig, pose_preset
+from sgpose_cli.pose.config import PoseConfig, pose_preset
 from sgpose_cli.pose.data import background_sources, read_models_info
 from sgpose_cli.figures import save_figure
 from sgpose_cli.steps.atomic import atomic_write_text
@@ -205,7 +205,8 @@ def run_train_pose(ctx: StepContext, dataset: Path, objs: list[str], cli_values:
     bg_sources = background_sources(root)     # read (and checked) before any training
     run = lambda: train(ctx, root, out, cfg, classes, dev, bg_sources)  # noqa: E731
     inputs = [root / "models" / "models_info.json"] + sorted(root.glob("train_*/*/scene_gt.json"))
-    unit = Unit(root.name, {**devices.hashed(dataclasses.asdict(cfg), NEUTRAL),
+    from sgpose_cli.pose.train import hashed_config
+    unit = Unit(root.name, {**hashed_config(cfg),
                             "dataset": str(root.resolve()), "classes": classes}, inputs,
                 [out / "model.pt"], run, seed=cfg.seed)
     eng = ctx.engine("train-pose")

@@ -68,10 +68,15 @@ def net_shape(cfg: PoseConfig, n_classes: int) -> NetShape:
                     n_classes, cfg.in_res)
 
 
+def hashed_config(cfg: PoseConfig) -> dict:
+    """The values of cfg that a run's hashes hold: not where it computes (`devices.hashed`),
+    nor the keys added later at their NEUTRAL value."""
+    return devices.hashed(dataclasses.asdict(cfg), NEUTRAL)
+
+
 def config_hash(cfg: PoseConfig, classes: list[int]) -> str:
-    """Short sha256 of what a run computes (not where: `devices.hashed`)."""
-    blob = json.dumps([devices.hashed(dataclasses.asdict(cfg), NEUTRAL), classes],
-                      sort_keys=True, default=str)
+    """Short sha256 of what a run computes (`hashed_config`) for classes."""
+    blob = json.dumps([hashed_config(cfg), classes], sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
