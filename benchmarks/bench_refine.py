@@ -5,24 +5,23 @@ a rotation of D degrees about a random axis and a translation of T mm in a rando
 (depth and lateral alike), each instance is refined against its real image with the object
 Gaussian of an LM-O workspace (e.g. bench_pose.py's: `select-views` + `reconstruct --preset
 cpu`), with GT masks (the oracle row) and without masks; the first failures with GT masks
-are drawn to WS/refine_failures.png. `--masks photometric`: no masks and no colour
-posterior (`colour_bins` 0, the former refiner), the baseline of the `none` rows in the same
-run. `--masks network --model WS/pose/NAME`: the
-network's visible and full masks on the perturbed pose's projected box (as `refine --model`,
-the network's depth kept unless `net_mask_depth`, fused with the colour posterior;
-`network-raw` the same masks unfused, `net_mask_colour` false; an instance whose network
-masks call it occluded, `net_mask_min_visible`, keeps its start as there, and the `gated`
-column gives their share). The baseline in the same run is the
-perturbed pose itself (no refinement), and the last column the held-depth ceiling: the
-success of the start's depth with the rotation and projected centre exact (what a refiner
-that keeps the depth, as with the network's masks or none, can reach); the CAD upper bound
-refines with surfels sampled on the GT meshes (`metrics/cad_surfels.py`, threshold calibrated
-on the same views) from the same starts. Success: ADD(S) < 0.1 d against the
-GT mesh (scoring only). Prints success before / after, the median rotation and translation
-errors after, and the milliseconds per instance; then the success after refinement per visible
-fraction of the instances (0.3-0.6, 0.6-0.9, 0.9-1). With `--masks network` the first
-instances' network masks, colour posteriors and the two fused are drawn to
-WS/refine_network_masks.png.
+are drawn to WS/refine_failures.png. `--masks photometric`: no masks and no colour posterior
+(`colour_bins` 0, the former refiner), the baseline of the `none` rows in the same run.
+`--masks network --model WS/pose/NAME`: the network's visible and full masks on the perturbed
+pose's projected box (as `refine --model`, the network's depth kept unless `net_mask_depth`,
+fused with the colour posterior; `network-raw` the same masks unfused, `net_mask_colour` false;
+an instance whose network masks call it occluded, `net_mask_min_visible`, keeps its start as
+there, or is refined without masks with `occluded_without_masks`, and the `gated` column gives
+their share). The baseline in the same run is the perturbed pose itself (no refinement), and
+the last column the held-depth ceiling: the success of the start's depth with the rotation and
+projected centre exact (what a refiner that keeps the depth, as with the network's masks or
+none, can reach); the CAD upper bound refines with surfels sampled on the GT meshes
+(`metrics/cad_surfels.py`, threshold calibrated on the same views) from the same starts.
+Success: ADD(S) < 0.1 d against the GT mesh (scoring only). Prints success before / after, the
+median rotation and translation errors after, and the milliseconds per instance; then the
+success after refinement per visible fraction of the instances (0.3-0.6, 0.6-0.9, 0.9-1). With
+`--masks network` the first instances' network masks, colour posteriors and the two fused are
+drawn to WS/refine_network_masks.png.
 With `--box fit,...` the masked rows also run after `eval --model --box-fit`'s first stage:
 the start's translation fitted to the instance's GT visible box (the oracle detection of
 `--oracle-boxes`) where the masks call the object unoccluded; `fit` leaves the fitted as
@@ -64,8 +63,8 @@ from sgpose_cli.pipeline.eval_model import box_fit_estimate, box_fitter
 from sgpose_cli.pipeline.refine import MaskSource, object_surfels
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
-from sgpose_cli.refine.rgb import (Observation, Refined, mask_trust, projected_box,
-                                   refine_with_network_masks)
+from sgpose_cli.refine.rgb import (Observation, Refined, mask_trust, network_observation,
+                                   projected_box, refine_with_network_masks)
 from sgpose_cli.steps.config import with_values
 from sgpose_cli.views.views_file import load_views, views_path
 
@@ -160,9 +159,12 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                     # masks call it occluded (`net_mask_min_visible`) keeps its start
                     gated = source == "network" and m[0] is not None and \
                         not refine_with_network_masks(c, *m)
-                    obs = Observation(img, K, *m, depth, **mask_trust(c, source))
+                    masked = Observation(img, K, *m, depth, **mask_trust(c, source))
                     if mk == "network" and si == 0 and len(sheet) < 6 and src == "gaussian":
-                        sheet.append(mask_panels(s[o], obs, R_g, t_g, full, cfg))
+                        sheet.append(mask_panels(s[o], masked, R_g, t_g, full, cfg))
+                    # the gated keep their start, or go without masks (occluded_without_masks)
+                    obs = network_observation(c, img, K, *m, depth) \
+                        if source == "network" and m[0] is not None else masked
                     # eval --model --box-fit's own step: the start's translation fitted to the
                     # oracle detection box (the GT visible box) where the masks call it unoccluded
                     e = {"R": R0, "t": t0 * 1000.0, "roi": {"vis": m[0], "full": m[1]},
@@ -170,7 +172,7 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                     if bx != "off" and m[0] is not None:
                         box_fit_estimate(fitter, e, box, K, o, img.shape[1::-1])
                     fit, tb = bool(e.get("box_fitted")), e["t"] / 1000.0
-                    if gated or (fit and bx == "fit"):   # "fit": the fitted left as fitted
+                    if obs is None or (fit and bx == "fit"):   # "fit": the fitted as fitted
                         r = Refined(R0, tb, float("nan"))
                     else:
                         r = refine_pose(s[o], obs, [(R0, tb)], c, use_depth=dm == "on")

@@ -5,6 +5,7 @@ pose kept, ICP on synthetic depth, and `sgpose refine` end to end with its bad i
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -214,9 +215,9 @@ def test_with_the_depth_held_every_start_takes_the_networks_depth_along_its_ray(
 
 
 def test_an_estimate_called_occluded_or_fitted_to_its_box_is_left_as_it_is(monkeypatch):
-    """eval --model --refine refines an estimate only where its predicted visible mask holds
-    `net_mask_min_visible` of its predicted full mask, and not one fitted to its box (unless
-    `refine_box_fitted`); the others keep pose and time."""
+    """eval --model --refine with `occluded_without_masks` off refines an estimate only where
+    its predicted visible mask holds `net_mask_min_visible` of its predicted full mask, and
+    not one fitted to its box (unless `refine_box_fitted`); the others keep pose and time."""
     from types import SimpleNamespace
 
     import sgpose_cli.pose.infer as infer
@@ -232,7 +233,7 @@ def test_an_estimate_called_occluded_or_fitted_to_its_box_is_left_as_it_is(monke
     full = np.zeros((32, 32), np.float32)
     full[8:24, 8:24] = 1.0
     img = np.zeros((480, 640, 3), np.float32)
-    refiner = SimpleNamespace(cfg=RefineConfig(), objects={1: None})
+    refiner = SimpleNamespace(cfg=RefineConfig(occluded_without_masks=False), objects={1: None})
     for rows, refined in ((16, True), (14, False)):        # 16/16 and 14/16 of the rows
         vis = full.copy()
         vis[8 + rows:24] = 0.0
@@ -248,12 +249,56 @@ def test_an_estimate_called_occluded_or_fitted_to_its_box_is_left_as_it_is(monke
     assert len(calls) == 1
     # an open estimate fitted to its box keeps the box's pose, unless refine_box_fitted
     for on in (False, True):
-        refiner.cfg = RefineConfig(refine_box_fitted=on)
+        refiner.cfg = RefineConfig(refine_box_fitted=on, occluded_without_masks=False)
         e = {"R": np.eye(3), "t": np.array([0.0, 0, 800.0]), "roi": {**f, "vis": full},
              "time_s": 0.1, "box_fitted": True}
         refine_estimate(refiner, e, img, K, 1, "patch-pnp")
         assert e["t"][2] == (700.0 if on else 800.0) and len(calls) == 1 + on
         assert e["time_s"] == pytest.approx(0.6 if on else 0.1)
+
+
+def test_an_estimate_called_occluded_goes_without_masks_if_asked(monkeypatch):
+    """occluded_without_masks: an estimate whose network masks call it occluded is refined
+    with no masks (the colour posterior), from starts at the network's depth; an open one
+    keeps its masks and their trust (`mask_trust`)."""
+    from types import SimpleNamespace
+
+    import sgpose_cli.pose.infer as infer
+    import sgpose_cli.refine.pose as rpose
+    from sgpose_cli.pipeline.eval_model import refine_estimate
+    from sgpose_cli.refine.rgb import network_observation
+
+    seen = []
+    monkeypatch.setattr(infer, "ransac_pose",
+                        lambda f, K: (np.eye(3), np.array([0.05, 0.0, 0.5])))
+    monkeypatch.setattr(rpose, "refine_pose", lambda s, obs, hyps, cfg: seen.append(
+        (obs, hyps)) or SimpleNamespace(R=np.eye(3), t=np.array([0.0, 0, 0.7]), seconds=0.5))
+    K = np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]])
+    full = np.zeros((32, 32), np.float32)
+    full[8:24, 8:24] = 1.0
+    img = np.zeros((480, 640, 3), np.float32)
+    cfg = RefineConfig(occluded_without_masks=True, net_mask_turn_px=2.0)
+    refiner = SimpleNamespace(cfg=cfg, objects={1: None})
+    for rows in (16, 8):                                  # open, then half hidden
+        vis = full.copy()
+        vis[8 + rows:24] = 0.0
+        f = {"vis": vis, "full": full, "center": np.array([320.0, 240.0]), "scale": 100.0,
+             "R": np.eye(3), "t": np.array([0.0, 0, 0.8])}
+        e = {"R": np.eye(3), "t": np.array([0.0, 0, 800.0]), "roi": f, "time_s": 0.1}
+        refine_estimate(refiner, e, img, K, 1, "patch-pnp")
+        assert e["t"][2] == 700.0 and e["time_s"] == pytest.approx(0.6)
+        vi, fu = infer.image_masks(f, 480, 640)
+        direct = network_observation(cfg, img, K, vi, fu)
+        obs, hyps = seen[-1]
+        assert obs.masked is direct.masked is (rows == 16)
+        assert obs.turn_prior_px == direct.turn_prior_px == (2.0 if rows == 16 else 0.0)
+        assert obs.colour_fuse is (rows == 16) and obs.hold_depth is (rows == 16)
+        # both starts at the network's depth (0.8 m), RANSAC's along its own ray
+        assert [h[1][2] for h in hyps] == pytest.approx([0.8, 0.8])
+        assert hyps[1][1][0] == pytest.approx(0.05 * 0.8 / 0.5)
+        assert network_observation(replace(cfg, occluded_without_masks=False), img, K, vi,
+                                   fu) is None or rows == 16
+    assert len(seen) == 2
 
 
 def test_a_narrow_turn_prior_keeps_the_rotation_and_recovers_the_shift(recon_ws, example_root):

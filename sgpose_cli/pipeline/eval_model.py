@@ -136,20 +136,21 @@ def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray,
                     solver: str) -> None:
     """Refine one estimate in place with the network's own masks, from its pose and the other
     solver's (`refine_hypotheses`; R, t mm; the seconds added to time_s); one whose masks say
-    it is occluded (`net_mask_min_visible`), or one fitted to its box (unless
-    `refine_box_fitted`), is left as it is."""
+    it is occluded (`net_mask_min_visible`) is refined without masks or, by default, left as
+    it is (`occluded_without_masks`), and one fitted to its box is left as it is (unless
+    `refine_box_fitted`)."""
     from sgpose_cli.pose.infer import image_masks
     from sgpose_cli.refine.pose import refine_pose
-    from sgpose_cli.refine.rgb import Observation, mask_trust, refine_with_network_masks
+    from sgpose_cli.refine.rgb import network_observation
 
     if e.get("box_fitted") and not refiner.cfg.refine_box_fitted:
         return
     vis, full = image_masks(e["roi"], *img_f.shape[:2])
-    if not refine_with_network_masks(refiner.cfg, vis, full):
+    obs = network_observation(refiner.cfg, img_f, K, vis, full)
+    if obs is None:
         return
-    trust = mask_trust(refiner.cfg, "network")
-    hyps = refine_hypotheses(e, K, solver, trust["hold_depth"])
-    obs = Observation(img_f, K, vis, full, **trust)
+    # without masks the refiner holds the depth, as with the network's unless net_mask_depth
+    hyps = refine_hypotheses(e, K, solver, obs.hold_depth or not obs.masked)
     r = refine_pose(refiner.objects[o], obs, hyps, refiner.cfg)
     e["R"], e["t"], e["time_s"] = r.R, r.t * 1000.0, e["time_s"] + r.seconds
 

@@ -31,8 +31,8 @@ from sgpose_cli.refine.calibrate import calibrate_threshold
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.render import SurfelTensors
-from sgpose_cli.refine.rgb import (Observation, mask_trust, projected_box,
-                                  refine_with_network_masks)
+from sgpose_cli.refine.rgb import (Observation, mask_trust, network_observation,
+                                  projected_box)
 from sgpose_cli.steps.atomic import atomic_write_text
 from sgpose_cli.steps.config import resolve_checked, save_run_config
 from sgpose_cli.splat.object_gaussian import load_object
@@ -146,11 +146,12 @@ def refine_scene(ctx: StepContext, ds: io.BopDataset, split: str, scene, ests: l
                 continue
             s = objects[o]
             vis, full = masks.get(scene, im, o, img, K, projected_box(s, K, R, t), t)
-            if masks.kind == "network" and vis is not None and \
-                    not refine_with_network_masks(cfg, vis, full):
+            obs = network_observation(cfg, img, K, vis, full, dmap) \
+                if masks.kind == "network" and vis is not None else \
+                Observation(img, K, vis, full, dmap, **mask_trust(cfg, masks.kind))
+            if obs is None:
                 rows.append(dict(e))            # occluded, as its masks say: left as it is
                 continue
-            obs = Observation(img, K, vis, full, dmap, **mask_trust(cfg, masks.kind))
             r = refine_pose(s, obs, [(R, t)], cfg, use_depth=dmap is not None)
             seconds += r.seconds
             rows.append({**e, "R": r.R, "t": (r.t * 1000.0).reshape(3, 1)})

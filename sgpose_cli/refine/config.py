@@ -78,22 +78,30 @@ class RefineConfig:
     GT visible masks as a file gave ADD(S)-0.1d 0.237 with the depth fitted and 0.342 held
     (the ape 0.067 against 0.393; Proj@5px 0.713 / 0.701; the starts 0.310, docs/refine.md).
     Measured depth (`--depth`) is fitted either way."""
-    net_mask_turn_px: float = 0.0
+    net_mask_turn_px: float = 2.0
     """With our network's masks, the prior's width (ROI px at resolution 1, as `prior_px`) on
-    the three rotation parameters; 0: `prior_px`. A trade: its masks turn an exact pose more
-    than they correct a wrong one, yet they turn the network's own poses for the better. On LM-O
-    with the 2,000-iteration network, 2 px kept 0.93 of exact poses (0.70 with 0) and brought
-    back 0.43 from 10 deg / 30 mm (0.27), but took `eval --model --refine` from ADD(S)-0.1d
-    0.087 to 0.054 (Proj@5px 0.197 to 0.107), hence the default."""
+    the three rotation parameters; 0: `prior_px`. Its masks turn an exact pose more than they
+    correct a wrong one. On LM-O with the 24,000-iteration lite network's masks (300 real
+    instances of ape, cat and driller), 2 px against `prior_px`: 0.96 of exact poses kept
+    (0.92), 0.32 back from 10 deg / 30 mm (0.30); `eval --model --refine` ADD(S)-0.1d 0.193
+    (0.179; the network alone 0.200), `--box-fit --refine` 0.310 either way. (With a
+    2,000-iteration network, 20 deg off, the masks turned its own poses for the better: 0.087
+    at `prior_px`, 0.054 at 2 px.)"""
     net_mask_min_visible: float = 0.9
     """With our network's masks, an estimate is refined only where its predicted visible mask
     holds at least this share of its predicted full mask (summed probabilities); the others
-    keep the network's pose. Under occlusion its masks turn a pose away: on LM-O (the
+    keep the network's pose or go without masks (`occluded_without_masks`). Under occlusion its masks turn a pose away: on LM-O (the
     front-occluder lite network, 471 real instances) refinement raised the median rotation
     error of the instances below 0.7 visible (per object and visibility bin) from 30-66 to
     43-96 deg, and lowered it above 0.9 visible (13-16 to 8-14 deg). At 0.9 (74 % refined)
     ADD(S)-0.1d 0.084 > 0.089, Proj@5px 0.283 > 0.292, MSSD 0.221 > 0.232, MSPD 0.521 > 0.557
     against refining all (docs/refine.md); 0 refines all."""
+    occluded_without_masks: bool = True
+    """With our network's masks, an estimate that they call occluded (`net_mask_min_visible`)
+    is refined without masks (the colour posterior, the depth held) instead of being left as
+    it is. On LM-O (the 300 instances of `net_mask_turn_px`) 0.95 of exact poses kept (0.96
+    left), 0.42 back from 10 deg / 30 mm (0.32; 39 % of these starts are called occluded);
+    `eval --model --refine` 0.196 (0.193), `--box-fit --refine` 0.312 (0.310)."""
     box_min_visible: float = 0.8
     """`eval --model --box-fit`: an estimate's translation is fitted to its box only where its
     predicted visible mask holds at least this share of its predicted full mask (a box cut

@@ -105,6 +105,18 @@ def refine_with_network_masks(cfg: RefineConfig, visib: np.ndarray, full: np.nda
     return float(visib.sum()) >= cfg.net_mask_min_visible * float(full.sum())
 
 
+def network_observation(cfg: RefineConfig, image: np.ndarray, K: np.ndarray, visib: np.ndarray,
+                        full: np.ndarray, depth: np.ndarray | None = None
+                        ) -> Observation | None:
+    """What an estimate with our network's visible and full mask probabilities (H,W) is
+    refined against: its masks (`mask_trust`), or where they call it occluded
+    (`refine_with_network_masks`) none: no masks if `occluded_without_masks`, else None (the
+    estimate is left as it is)."""
+    if refine_with_network_masks(cfg, visib, full):
+        return Observation(image, K, visib, full, depth, **mask_trust(cfg, "network"))
+    return Observation(image, K, None, None, depth) if cfg.occluded_without_masks else None
+
+
 @dataclass
 class RoiFrame:
     """One level's ROI: centre (2,) and side `scale` (px) in the image, `size` px rendered,
