@@ -90,10 +90,11 @@ class RefineConfig:
     net_mask_min_visible: float = 0.9
     """With our network's masks, an estimate is refined only where its predicted visible mask
     holds at least this share of its predicted full mask (summed probabilities); the others
-    keep the network's pose or go without masks (`occluded_without_masks`). Under occlusion its masks turn a pose away: on LM-O (the
-    front-occluder lite network, 471 real instances) refinement raised the median rotation
-    error of the instances below 0.7 visible (per object and visibility bin) from 30-66 to
-    43-96 deg, and lowered it above 0.9 visible (13-16 to 8-14 deg). At 0.9 (74 % refined)
+    keep the network's pose or go without masks (`occluded_without_masks`). Under occlusion
+    its masks turn a pose away: on LM-O (the front-occluder lite network, 471 real instances)
+    refinement raised the median rotation error of the instances below 0.7 visible (per
+    object and visibility bin) from 30-66 to 43-96 deg, and lowered it above 0.9 visible
+    (13-16 to 8-14 deg). At 0.9 (74 % refined, the others kept)
     ADD(S)-0.1d 0.084 > 0.089, Proj@5px 0.283 > 0.292, MSSD 0.221 > 0.232, MSPD 0.521 > 0.557
     against refining all (docs/refine.md); 0 refines all."""
     occluded_without_masks: bool = True
