@@ -64,7 +64,7 @@ from sgpose_cli.pipeline.refine import MaskSource, object_surfels
 from sgpose_cli.refine.config import RefineConfig
 from sgpose_cli.refine.pose import refine_pose
 from sgpose_cli.refine.rgb import (Observation, Refined, mask_trust, network_observation,
-                                   projected_box, refine_with_network_masks)
+                                   projected_box)
 from sgpose_cli.steps.config import with_values
 from sgpose_cli.views.views_file import load_views, views_path
 
@@ -155,16 +155,15 @@ def run_rows(ws: Path, ds: io.BopDataset, objs: list[int], a, surfels: dict) -> 
                     else:
                         m = (vis.astype(np.float32), full.astype(np.float32)) \
                             if mk == "oracle" else (None, None)
-                    # as refine --model and eval --model --refine: an instance whose network
-                    # masks call it occluded (`net_mask_min_visible`) keeps its start
-                    gated = source == "network" and m[0] is not None and \
-                        not refine_with_network_masks(c, *m)
                     masked = Observation(img, K, *m, depth, **mask_trust(c, source))
                     if mk == "network" and si == 0 and len(sheet) < 6 and src == "gaussian":
                         sheet.append(mask_panels(s[o], masked, R_g, t_g, full, cfg))
-                    # the gated keep their start, or go without masks (occluded_without_masks)
-                    obs = network_observation(c, img, K, *m, depth) \
-                        if source == "network" and m[0] is not None else masked
+                    # as refine --model and eval --model --refine: an instance whose network
+                    # masks call it occluded (`net_mask_min_visible`, "gated") keeps its start
+                    # (obs None) or goes without masks (`occluded_without_masks`)
+                    network = source == "network" and m[0] is not None
+                    obs = network_observation(c, img, K, *m, depth) if network else masked
+                    gated = network and (obs is None or not obs.masked)
                     # eval --model --box-fit's own step: the start's translation fitted to the
                     # oracle detection box (the GT visible box) where the masks call it unoccluded
                     e = {"R": R0, "t": t0 * 1000.0, "roi": {"vis": m[0], "full": m[1]},
