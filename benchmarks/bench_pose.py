@@ -11,7 +11,8 @@ time of every stage. Every stage is a resumable sgpose step, so an interrupted r
 where it stopped.
 Run: .venv/bin/python benchmarks/bench_pose.py --workspace /tmp/bench_pose [--n 2000]
      [--preset lite] [--iterations N] [--solver patch-pnp,ransac] [--real-scope all|free]
-     (--quick: the example dataset, tiny preset)
+     [--tta] (--tta: Patch-PnP's rows also with `eval --tta`, beside the plain ones;
+     --quick: the example dataset, tiny preset)
 """
 
 from __future__ import annotations
@@ -70,11 +71,13 @@ def pipeline(ws: Path, objs: str, dataset: Path, a, times: dict, label: str) -> 
     t = sg(ws, "train-pose", "--dataset", str(ws / "bop" / name), "--preset", a.preset, *extra)
     times[f"{label} train-pose"] = t["wall_s"]
     docs = {}
-    for solver in a.solver.split(","):
+    runs = [(s, tta) for s in a.solver.split(",")
+            for tta in ([[], ["--tta"]] if a.tta and s == "patch-pnp" else [[]])]
+    for solver, tta in runs:
         for fit in ([], ["--box-fit"]):
-            key = solver + (" + box fit" if fit else "")
+            key = solver + (" + tta" if tta else "") + (" + box fit" if fit else "")
             t = sg(ws, "eval", "--dataset", str(dataset), "--model", str(ws / "pose" / name),
-                   "--oracle-boxes", "--solver", solver, *fit)
+                   "--oracle-boxes", "--solver", solver, *tta, *fit)
             times[f"{label} eval --model ({key})"] = t["wall_s"]
             docs[key] = t
     return docs
@@ -108,6 +111,8 @@ def main() -> None:
                     help="export-bop --real-scope: all puts every reconstruction view in "
                          "train_real (on LM-O every image is some object's test image, so "
                          "free leaves it empty); eval then scores none of them")
+    ap.add_argument("--tta", action="store_true",
+                    help="also Patch-PnP with test-time augmentation (eval --tta)")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     ws, times = a.workspace, {}
@@ -132,7 +137,7 @@ def main() -> None:
     cad = cad_workspace(ws, ids, dataset / "models")
     cd = pipeline(cad, names, dataset, a, times, "cad")
     keys = ["add_s_0.1d", "proj_5px", "mssd", "mspd"]
-    for solver in gs:          # each solver, then the same with its translation box-fitted
+    for solver in gs:          # each solver (and tta), then the same box-fitted
         table(objs, dataset, a, solver, gs[solver], cd[solver], keys)
     for k, v in times.items():
         print(f"  {k:<44}{v / 60:>8.1f} min")

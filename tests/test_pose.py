@@ -164,6 +164,20 @@ def test_eval_model_csv_scores_as_eval_results(run_cli, example_export, example_
     r = run_cli("-w", ws, "eval", "--dataset", example_root, "--results", doc["results"],
                 "--box-fit")
     assert r.code == 2 and "--box-fit goes with --model" in r.err
+    # test-time augmentation: named in the method, the same instances, other poses
+    r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
+                "--oracle-boxes", "--tta", "--out", tmp_path / "e6", "--json")
+    assert r.code == 0, r.err
+    assert "-patch-pnp-tta_" in r.json()["results"] and r.json()["tta"] and not doc["tta"]
+    plain, tta = _poses(doc["results"]), _poses(r.json()["results"])
+    assert [p[:3] for p in tta] == [p[:3] for p in plain] and tta != plain
+    # the score is the plain ROI's mask read in a batch of 27: the same to float rounding
+    np.testing.assert_allclose([float(p[3]) for p in tta], [float(p[3]) for p in plain],
+                               atol=1e-5)
+    for bad_args in (["--model", ws / "pose/example", "--oracle-boxes", "--solver", "ransac"],
+                     ["--results", doc["results"]]):
+        r = run_cli("-w", ws, "eval", "--dataset", example_root, *bad_args, "--tta")
+        assert r.code == 2 and "--tta goes with" in r.err, r.err
     for solver in ("ransac",):
         r = run_cli("-w", ws, "eval", "--dataset", example_root, "--model", ws / "pose/example",
                     "--oracle-boxes", "--solver", solver, "--out", tmp_path / "e3", "--json")
@@ -444,3 +458,63 @@ def test_visible_box_rois_are_drawn_around_the_visible_box_and_decode_to_the_pos
             # the kept window holds the drawn ROI: no sample reads its files again
             assert ds.cache[i].holds(*roi_window(s.center, float(s.scale), w, h))
     assert occluded > 0
+
+
+def test_tta_averages_the_jittered_rois_as_one_by_one_passes(monkeypatch):
+    """forward_roi with tta: the maps are the plain ROI's; R, t are the chordal and arithmetic
+    means of the grid's ROIs within TTA_INLIER_DEG of the plain one, each ROI here run through
+    the network alone (the batch of 27 against 27 single passes)."""
+    from sgpose_cli.geometry.rotations import geodesic_deg, rotation_mean
+    from sgpose_cli.pose import geometry as pg
+    from sgpose_cli.pose import infer
+    from sgpose_cli.pose.net import GDRNet
+    from sgpose_cli.pose.train import net_shape
+
+    torch.manual_seed(0)
+    cfg = pose_preset("tiny")
+    model = infer.PoseModel(GDRNet(net_shape(cfg, 2)).eval(), cfg, [1, 2],
+                            {2: np.array([-0.05, -0.04, -0.03])},
+                            {2: np.array([0.10, 0.08, 0.06])})
+    img = np.random.default_rng(0).random((120, 160, 3), dtype=np.float32)
+    K = np.array([[200.0, 0, 80], [0, 200, 60], [0, 0, 1]])
+    box = np.array([50.0, 30.0, 40.0, 52.0])
+    plain = infer.forward_roi(model, img, K, 2, box)
+    tta = infer.forward_roi(model, img, K, 2, box, tta=True)
+    for k in ("vis", "full", "xyz", "uv"):
+        np.testing.assert_allclose(tta[k], plain[k], atol=1e-5, err_msg=k)
+    assert plain["n_tta"] == 1 and np.array_equal(tta["center"], plain["center"])
+    grid = pg.roi_grid(box, (160, 120))
+    Rs, ts = [], []
+    for roi in grid:
+        monkeypatch.setattr(pg, "roi_grid", lambda *a, r=roi, **k: [r])
+        one = infer.forward_roi(model, img, K, 2, box, tta=True)
+        Rs.append(one["R"])
+        ts.append(one["t"])
+    monkeypatch.undo()
+    np.testing.assert_allclose(Rs[0], plain["R"], atol=1e-5)
+    Rs, ts = np.stack(Rs), np.stack(ts)
+    keep = geodesic_deg(Rs, Rs[:1]) <= infer.TTA_INLIER_DEG
+    assert tta["n_tta"] == int(keep.sum()) >= 1
+    np.testing.assert_allclose(tta["R"], rotation_mean(Rs[keep]), atol=1e-5)
+    np.testing.assert_allclose(tta["t"], ts.mean(0), rtol=1e-5)
+    assert not np.allclose(tta["t"], plain["t"], rtol=1e-4)    # the grid's ROIs differ
+
+
+def test_tta_leaves_a_flipped_reading_out_of_the_rotation_mean():
+    """tta_mean: a reading turned 180 deg from the plain ROI's (a symmetric object's other
+    mode) stays out of the rotation mean, readings a few degrees off enter it."""
+    from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg, rotation_mean
+    from sgpose_cli.pose.infer import TTA_INLIER_DEG, tta_mean
+
+    R0 = axis_angle_matrix(0.7, np.array([1.0, 2.0, 0.5]))
+    near = [R0 @ axis_angle_matrix(np.radians(d), np.array(a, float))
+            for d, a in ((4, (1, 0, 0)), (-4, (1, 0, 0)), (6, (0, 1, 1)))]
+    flip = R0 @ axis_angle_matrix(np.pi, np.array([0.0, 0.0, 1.0]))
+    edge = R0 @ axis_angle_matrix(np.radians(TTA_INLIER_DEG + 1), np.array([0.0, 1.0, 0.0]))
+    Rs = np.stack([R0, *near, flip, edge])
+    ts = np.arange(18, dtype=float).reshape(6, 3)
+    R, t, n = tta_mean(Rs, ts)
+    assert n == 4
+    np.testing.assert_allclose(R, rotation_mean(Rs[:4]), atol=1e-12)
+    assert geodesic_deg(R, R0) < 3.0
+    np.testing.assert_allclose(t, ts.mean(0))

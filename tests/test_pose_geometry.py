@@ -150,3 +150,43 @@ def test_roi_bound_holds_every_roi_window_the_zoom_in_draws():
             c, s = pg.roi_box(box, (W, H), r)
             x0, y0, x1, y1 = groi.roi_window(c, s, W, H)
             assert b0 <= x0 and b1 <= y0 and x1 <= b2 and y1 <= b3, (box, c, s)
+
+
+def test_the_chordal_mean_is_the_frobenius_minimiser():
+    """rotation_mean: a rotation; symmetric perturbations R0 exp(+-w) average to R0 exactly;
+    no nearby rotation has a smaller sum of squared Frobenius distances (brute force)."""
+    from sgpose_cli.geometry.rotations import axis_angle_matrix, geodesic_deg, rotation_mean
+
+    g = np.random.default_rng(3)
+    R0 = random_rotation(g)
+    pairs = []
+    for _ in range(4):
+        a, ang = g.normal(size=3), g.uniform(0.05, 0.6)
+        pairs += [R0 @ axis_angle_matrix(ang, a), R0 @ axis_angle_matrix(-ang, a)]
+    np.testing.assert_allclose(rotation_mean(np.stack(pairs)), R0, atol=1e-12)
+    Rs = np.stack([R0 @ axis_angle_matrix(g.uniform(0, 0.8), g.normal(size=3))
+                   for _ in range(7)])
+    M = rotation_mean(Rs)
+    np.testing.assert_allclose(M @ M.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(M) > 0
+    cost = lambda R: float(((Rs - R) ** 2).sum())          # noqa: E731
+    for _ in range(200):
+        P = M @ axis_angle_matrix(g.uniform(1e-4, 0.05), g.normal(size=3))
+        assert cost(P) > cost(M)
+    assert geodesic_deg(M, R0) < 25.0
+
+
+def test_the_tta_grid_is_the_plain_roi_then_draws_within_the_training_zoom():
+    box, im = np.array([100.0, 60.0, 80.0, 40.0]), (640, 480)
+    grid = pg.roi_grid(box, im)
+    c0, s0 = pg.roi_box(box, im, None)
+    assert len(grid) == len(pg.TTA_SHIFTS) ** 2 * len(pg.TTA_SCALES) == 27
+    np.testing.assert_array_equal(grid[0][0], c0)
+    assert grid[0][1] == s0
+    assert len({(float(c[0]), float(c[1]), s) for c, s in grid}) == 27
+    for c, s in grid:
+        off = (c - c0) / box[2:]
+        assert np.all(np.abs(off) <= pg.ZOOM_SHIFT + 1e-12)
+        assert abs(s / s0 - 1) <= pg.ZOOM_SCALE + 1e-12
+    big = pg.roi_grid(np.array([0.0, 0.0, 600.0, 470.0]), im)   # the side capped at the image's
+    assert max(s for _, s in big) == 640.0

@@ -30,6 +30,9 @@ from sgpose_cli.cli.common import (AppContext, device_option, split_objs, step_c
               help="With --model: boxes from a BOP22 COCO or GDRNPP detection file.")
 @click.option("--solver", type=click.Choice(["patch-pnp", "ransac"]), default="patch-pnp",
               show_default=True, help="With --model: the pose from Patch-PnP or PnP-RANSAC.")
+@click.option("--tta", is_flag=True,
+              help="With --model: average Patch-PnP's pose over 27 jittered ROIs of each box "
+                   "(test-time augmentation, 27 forward passes; docs/pose.md).")
 @click.option("--refine", is_flag=True,
               help="With --model: refine each pose on the workspace's object Gaussians with the "
                    "network's masks (render-and-compare, as `sgpose refine`).")
@@ -51,9 +54,9 @@ from sgpose_cli.cli.common import (AppContext, device_option, split_objs, step_c
 @click.pass_context
 def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path | None,
              model_dir: Path | None, oracle_boxes: bool, detections: Path | None, solver: str,
-             refine: bool, box_fit: bool, targets_path: Path | None, objs: tuple[str, ...],
-             out: Path | None, device: str | None, force: bool, dry_run: bool, as_json: bool,
-             checksum: bool, wait: bool) -> None:
+             tta: bool, refine: bool, box_fit: bool, targets_path: Path | None,
+             objs: tuple[str, ...], out: Path | None, device: str | None, force: bool,
+             dry_run: bool, as_json: bool, checksum: bool, wait: bool) -> None:
     """Score pose estimates (a results CSV, or a trained model's on the split's real images)
     against the dataset's GT as bop_toolkit does."""
     from sgpose_cli.pipeline.evaluate import run_eval
@@ -67,10 +70,13 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
         raise click.UsageError("--refine goes with --model (for a results CSV: sgpose refine)")
     if box_fit and model_dir is None:
         raise click.UsageError("--box-fit goes with --model")
+    if tta and model_dir is None:
+        raise click.UsageError("--tta goes with --model")
     if model_dir is not None:
         from sgpose_cli.pipeline.eval_model import run_eval_model
         run = run_eval_model(sctx, dataset, model_dir, split, oracle_boxes, detections, solver,
-                             out, refine, targets_path, split_objs(objs), device, box_fit)
+                             out, refine, targets_path, split_objs(objs), device, box_fit,
+                             tta)
     else:
         run = run_eval(sctx, dataset, results_path, split, targets_path, split_objs(objs), out)
     res, doc, label = run.results[0], run.outputs["doc"], run.outputs["labels"]
@@ -84,7 +90,8 @@ def eval_cmd(ctx: click.Context, dataset: Path, split: str, results_path: Path |
     _print_table(doc, label)
     if model_dir is not None:
         click.echo(f"boxes: {doc['boxes']}; solver {doc['solver']}; {doc['instances']} "
-                   f"instances, {doc['ms_per_instance']} ms each; targets excluded: "
+                   f"instances{' (tta)' if doc['tta'] else ''}, {doc['ms_per_instance']} ms each; "
+                   f"targets excluded: "
                    f"{doc['excluded_reconstruction_views']} (reconstruction views), "
                    f"{doc['excluded_real_training_images']} (real training images); "
                    + (f"{doc['box_fit']['fitted']} fitted to their boxes; " if doc["box_fit"]

@@ -1,4 +1,5 @@
-"""Rotation helpers: geodesic angles, farthest-point sampling on SO(3), axis-angle."""
+"""Rotation helpers: geodesic angles, farthest-point sampling on SO(3), axis-angle, the
+chordal mean."""
 
 from __future__ import annotations
 
@@ -12,6 +13,15 @@ def geodesic_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     """
     tr = np.einsum("...ij,...ij->...", R_a, R_b)  # tr(R_a R_b^T)
     return np.degrees(np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0)))
+
+
+def rotation_mean(Rs: np.ndarray) -> np.ndarray:
+    """Chordal L2 mean of rotations Rs (N,3,3): the rotation nearest in Frobenius norm to
+    their sum, its polar factor by SVD (Hartley et al. 2013, "Rotation Averaging", IJCV,
+    section 5.3)."""
+    U, _, Vt = np.linalg.svd(np.asarray(Rs, np.float64).sum(0))
+    d = np.sign(np.linalg.det(U @ Vt))            # a reflection is not a rotation
+    return U @ np.diag([1.0, 1.0, d]) @ Vt
 
 
 def axis_angle_matrix(angle: float, axis: np.ndarray) -> np.ndarray:

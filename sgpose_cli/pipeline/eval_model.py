@@ -156,11 +156,11 @@ def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray,
 
 
 def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets, solver: str,
-                   refiner: Refiner | None = None, fitter: BoxFitter | None = None
-                   ) -> ImageEstimates:
+                   refiner: Refiner | None = None, fitter: BoxFitter | None = None,
+                   tta: bool = False) -> ImageEstimates:
     """Estimates of the target objects `objs` in image im (img (H,W,3) uint8) of the scene:
-    every GT visible box, or the top detections, of each; fitted to its box when a fitter is
-    given, then refined when a refiner is given."""
+    every GT visible box, or the top detections, of each (over jittered ROIs with tta);
+    fitted to its box when a fitter is given, then refined when a refiner is given."""
     from sgpose_cli.pose.infer import estimate
 
     K, insts = scene.camera[im]["cam_K"], scene.gt[im]
@@ -174,7 +174,7 @@ def estimate_image(model, img: np.ndarray, scene, im: int, objs: list[int], dets
             box = clip_xywh(box, img.shape[1], img.shape[0])
             if box[2] < 0 or box[3] < 0:               # a detection outside the image
                 continue
-            e = estimate(model, img_f, K, o, box, solver)
+            e = estimate(model, img_f, K, o, box, solver, tta)
             if fitter is not None:
                 box_fit_estimate(fitter, e, box, K, o, (img.shape[1], img.shape[0]))
             if refiner is not None:
@@ -229,8 +229,8 @@ def _wanted(ds: io.BopDataset, targets: Path | None = None
 
 def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets, solver: str,
                     refiner: Refiner | None, targets: Path | None = None,
-                    only: set[int] | None = None, fitter: BoxFitter | None = None
-                    ) -> tuple[list, list, list, list, int, int, int]:
+                    only: set[int] | None = None, fitter: BoxFitter | None = None,
+                    tta: bool = False) -> tuple[list, list, list, list, int, int, int]:
     """(estimates, targets, seconds per instance, overlays, targets excluded as reconstruction
     views, targets excluded as real training images, estimates fitted to their boxes) of
     every image of the split."""
@@ -254,7 +254,7 @@ def _estimate_split(ctx: StepContext, ds: io.BopDataset, split: str, model, dets
                 continue
             img = io.read_image(ds.rgb_path(split, sc, im))
             res = estimate_image(model, img, scene, im, sorted(want), dets, solver, refiner,
-                                 fitter)
+                                 fitter, tta)
             ests += res.rows
             targets += res.targets
             times += res.times
@@ -284,12 +284,14 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
                    oracle_boxes: bool = False, detections: Path | None = None,
                    solver: str = "patch-pnp", out: Path | None = None, refine: bool = False,
                    targets_path: Path | None = None, objs: list[str] | None = None,
-                   device: str | None = None, box_fit: bool = False) -> StepRun:
+                   device: str | None = None, box_fit: bool = False, tta: bool = False
+                   ) -> StepRun:
     """Estimate (fit to the boxes and refine, on the workspace's object Gaussians) and score;
     outputs: the eval document with this step's extras (`doc`) and the dataset's object labels
     (`labels`); targets_path: a targets file instead of the dataset's; objs: score only these
     (each must be one of the model's classes: exit 2 otherwise); device: a --device value;
-    box_fit: fit each translation to its box first (`make_box_fitter`)."""
+    box_fit: fit each translation to its box first (`make_box_fitter`); tta: Patch-PnP's pose
+    averaged over jittered ROIs (`pose.infer.forward_roi`)."""
     from sgpose_cli.pipeline.evaluate import run_eval
     from sgpose_cli.pose.infer import load_model
 
@@ -299,6 +301,8 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
         raise InvalidInputError(mp, "no trained model (`sgpose train-pose` writes it)")
     if oracle_boxes == (detections is not None):
         raise UsageError("give exactly one box source: --oracle-boxes or --detections FILE")
+    if tta and solver != "patch-pnp":
+        raise UsageError("--tta goes with --solver patch-pnp (it averages Patch-PnP's poses)")
     model = load_model(mp, dev)
     ds = io.BopDataset(dataset)
     only = set(resolve_objs(objs, dataset_obj_names(ds))) if objs else set(model.classes)
@@ -310,12 +314,13 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
     fitter = make_box_fitter(ctx, sorted(only)) if box_fit else None
     dets = _detections(ctx, detections, only, model.classes)
     ests, targets, times, overlays, skipped, trained, fitted = _estimate_split(
-        ctx, ds, split, model, dets, solver, refiner, targets_path, only, fitter)
+        ctx, ds, split, model, dets, solver, refiner, targets_path, only, fitter, tta)
     if not ests:           # nothing to score: write no header-only CSV or targets file
         raise InvalidInputError(detections or dataset, f"no instance of {sorted(only)} to "
                                                        f"estimate in split {split}")
     # BOP's METHOD_DATASET-SPLIT name; the solver is part of the method (both can be kept)
-    name = f"sgpose-{Path(model_dir).name}-{solver}{'-boxfit' if box_fit else ''}" \
+    name = f"sgpose-{Path(model_dir).name}-{solver}{'-tta' if tta else ''}" \
+           f"{'-boxfit' if box_fit else ''}" \
            f"{'-refined' if refine else ''}_" \
            f"{ds.root.name}-{split}"
     res_dir = ctx.workspace / "results"
@@ -328,11 +333,17 @@ def run_eval_model(ctx: StepContext, dataset: Path, model_dir: Path, split: str 
     extras = {"results": str(csv), "targets": str(tfile), "excluded_reconstruction_views":
               skipped, "excluded_real_training_images": trained,
               "boxes": "oracle (GT bbox_visib)" if dets is None else str(detections),
-              "solver": solver, "refined": refine, "device": devices.describe(dev),
-              "box_fit": None if fitter is None else {
-                  "fitted": fitted, "min_visible": fitter.min_visible,
-                  "depth_scale": {str(o): round(v, 4) for o, v in fitter.depth_scale.items()}},
-              "instances": len(times),
+              "solver": solver, "tta": tta, "refined": refine, "device": devices.describe(dev),
+              "box_fit": _box_fit_doc(fitter, fitted), "instances": len(times),
               "ms_per_instance": round(1000 * float(np.mean(times)), 2) if times else None,
               "overlays": str(res_dir / f"{name}_overlays.png")}
     return StepRun(run.results, {**run.outputs, "doc": {**run.outputs["doc"], **extras}})
+
+
+def _box_fit_doc(fitter: BoxFitter | None, fitted: int) -> dict | None:
+    """The eval document's box_fit entry: estimates fitted, the gate, each object's depth
+    calibration; None without --box-fit."""
+    if fitter is None:
+        return None
+    return {"fitted": fitted, "min_visible": fitter.min_visible,
+            "depth_scale": {str(o): round(v, 4) for o, v in fitter.depth_scale.items()}}

@@ -106,6 +106,32 @@ def roi_box(bbox_xywh: np.ndarray, im_wh: tuple[int, int], rng: np.random.Genera
     return c, float(min(s * pad, max(im_wh)))
 
 
+TTA_SHIFTS = (-0.2, 0.0, 0.2)
+"""Test-time augmentation (`roi_grid`): ROI centre shifts, in box sizes along x and y; within
+the training zoom's ZOOM_SHIFT."""
+TTA_SCALES = (0.85, 1.0, 1.15)
+"""Test-time augmentation: ROI scales over the plain box's; within 1 +- ZOOM_SCALE."""
+
+
+def roi_grid(bbox_xywh: np.ndarray, im_wh: tuple[int, int],
+             shifts: tuple[float, ...] = TTA_SHIFTS, scales: tuple[float, ...] = TTA_SCALES,
+             pad: float = ROI_PAD) -> list[tuple[np.ndarray, float]]:
+    """(centre (2,), scale) of the plain ROI of a box (`roi_box` at test), then of every
+    shift x shift x scale combination of the grid except the plain one: deterministic draws
+    of the dynamic zoom-in that the network trained on."""
+    x, y, w, h = (float(v) for v in bbox_xywh)
+    plain = roi_box(bbox_xywh, im_wh, None, pad=pad)
+    out = [plain]
+    for sy in shifts:
+        for sx in shifts:
+            for k in scales:
+                if sx == 0 and sy == 0 and k == 1:
+                    continue
+                c = np.array([x + w / 2 + sx * w, y + h / 2 + sy * h])
+                out.append((c, float(min(max(w, h) * k * pad, max(im_wh)))))
+    return out
+
+
 def roi_bound(bbox_xywh: np.ndarray, im_wh: tuple[int, int]) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1), end exclusive: an image window holding `geometry.roi.roi_window` of
     every ROI that `roi_box` can draw for the box, the union of the windows of its largest

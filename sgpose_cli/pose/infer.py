@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from sgpose_cli.geometry import roi as groi
+from sgpose_cli.geometry.rotations import geodesic_deg, rotation_mean
 from sgpose_cli.pose import geometry as pg
 from sgpose_cli.pose.config import PoseConfig
 from sgpose_cli.pose.data import coord2d
@@ -79,34 +80,62 @@ def load_model(path: Path, device: torch.device | str = "cpu") -> PoseModel:
                      frozenset((int(sc), int(im)) for sc, im in st.get("real_images", [])))
 
 
+TTA_INLIER_DEG = 30.0
+"""Test-time augmentation: a jittered ROI's rotation enters the mean only within this angle
+of the plain ROI's. Off the plain reading by more is another mode (a symmetric object's flip,
+which the network's symmetry-aware training leaves free), not noise to average."""
+
+
+def tta_mean(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """(R (3,3), t (3,), n) of the readings R (N,3,3), t (N,3) of N ROIs, the plain ROI's
+    first: the chordal mean of the n rotations within TTA_INLIER_DEG of the first, and the
+    mean of all N translations (any unit)."""
+    keep = geodesic_deg(R, R[:1]) <= TTA_INLIER_DEG    # the plain ROI's always
+    return rotation_mean(R[keep]), t.mean(0), int(keep.sum())
+
+
 @torch.no_grad()
 def forward_roi(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
-                bbox_xywh: np.ndarray) -> dict[str, np.ndarray]:
+                bbox_xywh: np.ndarray, tta: bool = False) -> dict[str, np.ndarray]:
     """The network's reading of one box: vis and full (M,M) visible and full mask
     probabilities, xyz (M,M,3) model points (m), uv (M,M,2) their pixels in the image, the
     Patch-PnP pose R (3,3), t (3,) m, and the ROI (center, scale px); M = in_res / 4.
-    img (H,W,3) float32 RGB in [0, 1]."""
+    With tta, R and t are the mean over the ROIs of `pg.roi_grid` (27, one batch):
+    translations averaged, rotations by their chordal mean among those within
+    TTA_INLIER_DEG of the plain ROI's; the maps stay the plain ROI's, and n_tta counts the
+    ROIs averaged. img (H,W,3) float32 RGB in [0, 1]."""
     h, w = img.shape[:2]
     cfg = model.cfg
-    c, s = pg.roi_box(bbox_xywh, (w, h), None)
+    rois = pg.roi_grid(bbox_xywh, (w, h)) if tta else [pg.roi_box(bbox_xywh, (w, h), None)]
     out_r = cfg.in_res // 4
-    roi = groi.crop(img, c, s, cfg.in_res).transpose(2, 0, 1)
-    c2d = groi.crop(coord2d(w, h), c, s, out_r, nearest=True)
+    cc = coord2d(w, h)
+    crops = np.stack([groi.crop(img, c, s, cfg.in_res) for c, s in rois])
+    c2d = np.stack([groi.crop(cc, c, s, out_r, nearest=True) for c, s in rois])
+    # contiguous NCHW: oneDNN rounds differently in the channels-last layout that a strided
+    # view of the stacks would select (1e-5 in the masks), and the figures were made in NCHW
+    x = np.ascontiguousarray(crops.transpose(0, 3, 1, 2))
+    x2 = np.ascontiguousarray(c2d.transpose(0, 3, 1, 2))
+    n = len(rois)
     dev = next(model.net.parameters()).device
-    cls = torch.as_tensor([model.classes.index(obj_id)], device=dev)
+    cls = torch.full((n,), model.classes.index(obj_id), dtype=torch.long, device=dev)
     with devices.autocast(dev):
-        out = model.net(torch.as_tensor(roi)[None].to(dev),
-                        torch.as_tensor(c2d.transpose(2, 0, 1))[None].to(dev), cls)
+        out = model.net(torch.as_tensor(x).to(dev), torch.as_tensor(x2).to(dev), cls)
     out = {k: v.float().cpu() for k, v in out.items()}
     box_wh = np.maximum(np.asarray(bbox_xywh[2:], float), 1.0)
-    t = pg.site_decode(out["out_site"], torch.as_tensor(K[None]), torch.as_tensor(c[None]),
-                       torch.as_tensor(box_wh[None]), torch.as_tensor([out_r / s]))
-    R = pg.allo_to_ego(pg.rot6d_to_matrix(out["out_rot6d"].double()), t.double())[0].numpy()
+    cs = np.stack([c for c, _ in rois])
+    ss = np.array([s for _, s in rois])
+    t = pg.site_decode(out["out_site"], torch.as_tensor(np.repeat(K[None], n, 0)),
+                       torch.as_tensor(cs), torch.as_tensor(np.repeat(box_wh[None], n, 0)),
+                       torch.as_tensor(out_r / ss, dtype=torch.float32)).double()
+    R = pg.allo_to_ego(pg.rot6d_to_matrix(out["out_rot6d"].double()), t).numpy()
+    t = t.numpy()
+    R_est, t_est, n_tta = tta_mean(R, t) if tta else (R[0], t[0], 1)
     xyz = torch.sigmoid(out["out_xyz"][0]).numpy().transpose(1, 2, 0) * model.size[obj_id] + \
         model.lo[obj_id]
     return {"vis": torch.sigmoid(out["out_vis"][0]).numpy(),
             "full": torch.sigmoid(out["out_full"][0]).numpy(), "xyz": xyz,
-            "uv": c2d * np.array([w, h]), "R": R, "t": t[0].numpy(), "center": c, "scale": s}
+            "uv": c2d[0] * np.array([w, h]), "R": R_est, "t": t_est,
+            "center": rois[0][0], "scale": rois[0][1], "n_tta": n_tta}
 
 
 def image_masks(f: dict, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -132,14 +161,15 @@ def ransac_pose(f: dict, K: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def estimate(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
-             bbox_xywh: np.ndarray, solver: str = "patch-pnp") -> dict:
+             bbox_xywh: np.ndarray, solver: str = "patch-pnp", tta: bool = False) -> dict:
     """Pose of one instance: {R, t (mm), score, time_s, and the network's reading `roi`};
     img (H,W,3) RGB, uint8 or float32 in [0, 1] (convert once per image when it has several
-    instances)."""
+    instances); tta: Patch-PnP's pose averaged over jittered ROIs (`forward_roi`; PnP-RANSAC
+    reads the plain ROI's correspondences either way)."""
     t0 = time.perf_counter()
     if img.dtype == np.uint8:
         img = img.astype(np.float32) / 255.0
-    f = forward_roi(model, img, K, obj_id, bbox_xywh)
+    f = forward_roi(model, img, K, obj_id, bbox_xywh, tta)
     vis, R, t = f["vis"], f["R"], f["t"]
     score = float(vis[vis > 0.5].mean()) if (vis > 0.5).any() else float(vis.max())
     if solver == "ransac":
