@@ -140,7 +140,7 @@ def main() -> None:
     for solver in gs:          # each solver (and tta), then the same box-fitted
         table(objs, dataset, a, solver, gs[solver], cd[solver], keys)
     for k, v in times.items():
-        print(f"  {k:<44}{v / 60:>8.1f} min")
+        print(f"  {k:<52}{v / 60:>8.1f} min")
 
 
 if __name__ == "__main__":
