@@ -111,8 +111,8 @@ def forward_roi(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
     cc = coord2d(w, h)
     crops = np.stack([groi.crop(img, c, s, cfg.in_res) for c, s in rois])
     c2d = np.stack([groi.crop(cc, c, s, out_r, nearest=True) for c, s in rois])
-    # contiguous NCHW: oneDNN rounds differently in the channels-last layout that a strided
-    # view of the stacks would select (1e-5 in the masks), and the figures were made in NCHW
+    # contiguous NCHW for any N: a strided view of the stacks is channels-last, which oneDNN
+    # rounds differently (1e-5 in the masks), so a reading would depend on the layout
     x = np.ascontiguousarray(crops.transpose(0, 3, 1, 2))
     x2 = np.ascontiguousarray(c2d.transpose(0, 3, 1, 2))
     n = len(rois)
@@ -126,7 +126,8 @@ def forward_roi(model: PoseModel, img: np.ndarray, K: np.ndarray, obj_id: int,
     ss = np.array([s for _, s in rois])
     t = pg.site_decode(out["out_site"], torch.as_tensor(np.repeat(K[None], n, 0)),
                        torch.as_tensor(cs), torch.as_tensor(np.repeat(box_wh[None], n, 0)),
-                       torch.as_tensor(out_r / ss, dtype=torch.float32)).double()
+                       torch.as_tensor(out_r / ss, dtype=torch.float32)  # as the SITE z
+                       ).double()
     R = pg.allo_to_ego(pg.rot6d_to_matrix(out["out_rot6d"].double()), t).numpy()
     t = t.numpy()
     R_est, t_est, n_tta = tta_mean(R, t) if tta else (R[0], t[0], 1)
