@@ -136,9 +136,9 @@ def refine_estimate(refiner: Refiner, e: dict, img_f: np.ndarray, K: np.ndarray,
                     solver: str) -> None:
     """Refine one estimate in place with the network's own masks, from its pose and the other
     solver's (`refine_hypotheses`; R, t mm; the seconds added to time_s); one whose masks say
-    it is occluded (`net_mask_min_visible`) is refined without masks or, by default, left as
-    it is (`occluded_without_masks`), and one fitted to its box is left as it is (unless
-    `refine_box_fitted`)."""
+    it is occluded (`net_mask_min_visible`) is refined without masks (by default,
+    `occluded_without_masks`) or left as it is, and one fitted to its box is left as it is
+    (unless `refine_box_fitted`)."""
     from sgpose_cli.pose.infer import image_masks
     from sgpose_cli.refine.pose import refine_pose
     from sgpose_cli.refine.rgb import network_observation

@@ -118,18 +118,14 @@ def roi_grid(bbox_xywh: np.ndarray, im_wh: tuple[int, int],
              pad: float = ROI_PAD) -> list[tuple[np.ndarray, float]]:
     """(centre (2,), scale) of the plain ROI of a box (`roi_box` at test), then of every
     shift x shift x scale combination of the grid except the plain one: deterministic draws
-    of the dynamic zoom-in that the network trained on."""
+    of the dynamic zoom-in that the network trained on (each `roi_box` of the shifted box
+    with the pad scaled, so the same cap at the image's side)."""
     x, y, w, h = (float(v) for v in bbox_xywh)
-    plain = roi_box(bbox_xywh, im_wh, None, pad=pad)
-    out = [plain]
-    for sy in shifts:
-        for sx in shifts:
-            for k in scales:
-                if sx == 0 and sy == 0 and k == 1:
-                    continue
-                c = np.array([x + w / 2 + sx * w, y + h / 2 + sy * h])
-                out.append((c, float(min(max(w, h) * k * pad, max(im_wh)))))
-    return out
+    jitters = [(sx, sy, k) for sy in shifts for sx in shifts for k in scales
+               if (sx, sy, k) != (0, 0, 1)]
+    return [roi_box(bbox_xywh, im_wh, None, pad=pad)] + \
+        [roi_box(np.array([x + sx * w, y + sy * h, w, h]), im_wh, None, pad=pad * k)
+         for sx, sy, k in jitters]
 
 
 def roi_bound(bbox_xywh: np.ndarray, im_wh: tuple[int, int]) -> tuple[int, int, int, int]:

@@ -114,7 +114,9 @@ def network_observation(cfg: RefineConfig, image: np.ndarray, K: np.ndarray, vis
     estimate is left as it is)."""
     if refine_with_network_masks(cfg, visib, full):
         return Observation(image, K, visib, full, depth, **mask_trust(cfg, "network"))
-    return Observation(image, K, None, None, depth) if cfg.occluded_without_masks else None
+    if not cfg.occluded_without_masks:
+        return None
+    return Observation(image, K, None, None, depth, **mask_trust(cfg, "none"))
 
 
 @dataclass
