@@ -44,7 +44,7 @@ from sgpose_cli.pose.train import PoseTraining
 root, preset, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 cfg = replace(pose_preset(preset), iterations=n, val_every=10 ** 6, checkpoint_every=10 ** 6,
               **json.loads(sys.argv[4]))
-tr = PoseTraining(root, Path(tempfile.mkdtemp()), cfg, [1, 2])
+tr = PoseTraining(root, Path(tempfile.mkdtemp()), cfg, json.loads(sys.argv[5]))
 torch.set_num_threads(cfg.threads)
 t = time.perf_counter()
 tr.train()
@@ -70,12 +70,17 @@ def export(ws: Path) -> Path:
     return ws / "bop" / "example"
 
 
+def object_ids(dataset: Path) -> list[int]:
+    """The object ids of a BOP dataset: the keys of its models/models_info.json."""
+    return sorted(int(k) for k in json.loads((dataset / "models" / "models_info.json").read_text()))
+
+
 def run(tree: Path, dataset: Path, preset: str, n: int, values: dict | None = None) -> dict:
     """One training run of tree's code, with values replaced in the preset's config."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     ticks = cpu_ticks()
     p = subprocess.run([sys.executable, "-c", CHILD, str(dataset), preset, str(n),
-                        json.dumps(values or {})],
+                        json.dumps(values or {}), json.dumps(object_ids(dataset))],
                        capture_output=True, text=True, env=env, cwd=tree)
     assert p.returncode == 0, p.stderr[-2000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
@@ -94,7 +99,7 @@ def step_split(dataset: Path, preset: str) -> dict:
     from sgpose_cli.pose.config import pose_preset
     from sgpose_cli.pose.train import PoseTraining, averaged
     cfg = replace(pose_preset(preset), iterations=20)
-    tr = PoseTraining(dataset, Path(tempfile.mkdtemp()), cfg, [1, 2])
+    tr = PoseTraining(dataset, Path(tempfile.mkdtemp()), cfg, object_ids(dataset))
     torch.set_num_threads(cfg.threads)
     t = time.perf_counter()
     batches = [tr.load_batch(i) for i in range(1, 9)]
