@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import stat
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -137,6 +139,51 @@ def test_sigterm_exits_143_and_leaves_no_temporary(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143 and "terminated" in err, err
     assert not list(tmp_path.glob("*sgpose-tmp*")) and not (tmp_path / "example").exists()
+
+
+def _children(pid: int) -> list[int]:
+    """The pids whose parent is pid (from /proc)."""
+    out = []
+    for d in Path("/proc").glob("[0-9]*"):
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(d.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    """Whether pid exists and has not exited (a zombie has)."""
+    try:
+        return (Path(f"/proc/{pid}") / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads processes from /proc")
+def test_sigint_stops_train_pose_and_its_loader_processes(example_export, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(example_export, ws)
+    log = tmp_path / "stderr.txt"
+    env = {**os.environ, "SGPOSE_TRAIN_POSE_LOADER_WORKERS": "2", "SGPOSE_PROGRESS_EVERY": "0.2"}
+    with log.open("w") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "sgpose_cli.cli.main", "-w", str(ws),
+                                 "train-pose", "--dataset", str(ws / "bop/example"), "--preset",
+                                 "tiny", "--iterations", "100000"], stderr=err, env=env)
+    deadline = time.time() + 120
+    while time.time() < deadline and "/100000" not in log.read_text():   # training, not set-up
+        time.sleep(0.1)
+    workers = _children(proc.pid)
+    assert "/100000" in log.read_text() and len(workers) == 2, (workers, log.read_text())
+    proc.send_signal(signal.SIGINT)      # the main process only, as `kill -INT PID`
+    proc.wait(timeout=60)
+    err = log.read_text()
+    assert proc.returncode == 130 and err.rstrip().endswith("sgpose: interrupted"), err
+    assert "Traceback" not in err
+    assert not [p for p in workers if _running(p)]
+    assert not list(ws.rglob("*sgpose-tmp*"))
 
 
 # 5. exceptions where exit 2/3 belongs -----------------------------------------------------
