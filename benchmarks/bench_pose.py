@@ -11,8 +11,9 @@ time of every stage. Every stage is a resumable sgpose step, so an interrupted r
 where it stopped.
 Run: .venv/bin/python benchmarks/bench_pose.py --workspace /tmp/bench_pose [--n 2000]
      [--preset lite] [--iterations N] [--solver patch-pnp,ransac] [--real-scope all|free]
-     [--tta] (--tta: Patch-PnP's rows also with `eval --tta`, beside the plain ones;
-     --quick: the example dataset, tiny preset)
+     [--objects ape,cat,driller] [--tta] (--objects: a subset of the five, default all;
+     --tta: Patch-PnP's rows also with `eval --tta`, beside the plain ones; --quick: the
+     example dataset, tiny preset)
 """
 
 from __future__ import annotations
@@ -113,6 +114,8 @@ def main() -> None:
                          "free leaves it empty); eval then scores none of them")
     ap.add_argument("--tta", action="store_true",
                     help="also Patch-PnP with test-time augmentation (eval --tta)")
+    ap.add_argument("--objects", default=",".join(OBJS),
+                    help=f"comma-separated, of {', '.join(OBJS)}")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     ws, times = a.workspace, {}
@@ -125,7 +128,12 @@ def main() -> None:
         if not LMO.is_dir():
             print("skipped: ../shared/data/lmo is absent")
             return
-        objs, ids, recon = OBJS, list(OBJS.values()), ["--preset", "cpu"]
+        names = a.objects.split(",")
+        unknown = [n for n in names if n not in OBJS]
+        if unknown:
+            ap.error(f"--objects {unknown[0]}: expected some of {', '.join(OBJS)}")
+        objs = {n: OBJS[n] for n in names}
+        ids, recon = list(objs.values()), ["--preset", "cpu"]
         dataset = ws / "lmo"
         if not (dataset / "test/000002/mask_visib").is_dir():
             sg(ws, "masks", "--dataset", str(LMO), "--out", str(dataset))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 
@@ -65,6 +66,48 @@ def test_checksum_fingerprints_ignore_mtime(tmp_path):
     st = inp.stat()
     os.utime(inp, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     assert eng.run([unit])[0].status == "skipped"
+
+
+def _touch(path, seconds=1):
+    """Move a file's mtime forward, its bytes untouched (a copy without -a, a remount)."""
+    import os
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + seconds * 10**9))
+
+
+def test_a_file_whose_mtime_alone_moved_is_unchanged_by_its_sha256(tmp_path):
+    calls = []
+    unit, inp, out = _unit(tmp_path, calls)
+    ws = tmp_path / "ws"
+    eng = StepEngine(ws, "demo")
+    eng.run([unit])
+    marker = json.loads((ws / ".sgpose/steps/demo/u1.done.json").read_text())
+    assert marker["content_sha256"] == {str(inp): hashlib.sha256(b"a").hexdigest(),
+                                        str(out): hashlib.sha256(b"A").hexdigest()}
+    _touch(inp)
+    _touch(out)
+    assert eng.run([unit])[0].status == "skipped" and len(calls) == 1
+    inp.write_text("b")             # the same size, other bytes
+    _touch(inp, 2)
+    res = eng.run([unit])[0]
+    assert res.reason == "inputs changed" and out.read_text() == "B" and len(calls) == 2
+    out.write_text("X")
+    _touch(out, 2)
+    assert eng.run([unit])[0].reason.startswith("output changed since its marker")
+    assert len(calls) == 3 and out.read_text() == "B"
+
+
+def test_a_marker_without_content_hashes_goes_by_mtime(tmp_path):
+    calls = []
+    unit, inp, _ = _unit(tmp_path, calls)
+    ws = tmp_path / "ws"
+    StepEngine(ws, "demo").run([unit])
+    mp = ws / ".sgpose/steps/demo/u1.done.json"
+    marker = json.loads(mp.read_text())
+    del marker["content_sha256"]                # as markers written before they held one
+    mp.write_text(json.dumps(marker))
+    _touch(inp)
+    assert StepEngine(ws, "demo").run([unit])[0].reason == "inputs changed"
 
 
 def test_interrupt_leaves_no_marker_and_no_partial_output(tmp_path):

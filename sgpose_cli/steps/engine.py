@@ -4,8 +4,11 @@ A step (`masks`, `select-views`, ...) runs per unit (an object, a scene, a chunk
 date when its marker `<ws>/.sgpose/steps/<step>/<unit>.done.json` exists, its `params_hash`
 matches, every input fingerprint (size + mtime_ns, or sha256) is unchanged, and every output
 still exists with the fingerprint it had when the marker was written (an output truncated or
-rewritten behind the engine's back makes the unit stale). Paths inside the workspace are stored
-relative to it, so a workspace moved (or copied keeping mtimes, `cp -a`) stays up to date.
+rewritten behind the engine's back makes the unit stale). A file whose mtime alone moved (a copy
+without `-a`, a dataset downloaded or mounted again) is unchanged when its sha256 is the one the
+marker recorded (`content_sha256`, git's index rule: stat first, content where stat differs), so
+one touched file does not rerun every step below it. Paths inside the workspace are stored
+relative to it, so a workspace moved or copied stays up to date.
 Markers are written only after the unit's outputs are complete and pass the unit's own check,
 so an interrupted or broken unit has none and runs again (the pattern of make's targets and
 DVC's stage locks). While a unit runs, its process holds an advisory lock
@@ -53,11 +56,41 @@ def fingerprint(path: Path, checksum: bool = False) -> str:
     st = path.stat()
     if not checksum:
         return f"{st.st_size}:{st.st_mtime_ns}"
+    return "sha256:" + sha256_file(path)
+
+
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
-    return "sha256:" + h.hexdigest()
+    return h.hexdigest()
+
+
+def content_hashes(paths: list[Path], workspace: Path) -> dict[str, str]:
+    """{workspace-relative path: sha256} of the files among paths (what a file whose mtime
+    moved is compared against)."""
+    return {_rel(p, workspace): sha256_file(p) for p in paths if Path(p).is_file()}
+
+
+def same_content(rel: str, recorded: str, current: str, hashes: dict[str, str],
+                 workspace: Path) -> bool:
+    """Whether a file whose fingerprint moved from recorded to current still holds the bytes
+    hashed when the marker was written (the same size, and sha256 in hashes)."""
+    if rel not in hashes or recorded.split(":")[0] != current.split(":")[0]:
+        return False
+    return sha256_file(_in_ws(rel, workspace)) == hashes[rel]
+
+
+def unchanged(recorded: dict[str, str], current: dict[str, str], marker: dict[str, Any],
+              workspace: Path) -> bool:
+    """Whether the fingerprinted files are the ones a marker recorded: the same paths, each
+    with its fingerprint or, where that moved, its content (`same_content`)."""
+    hashes = marker.get("content_sha256") or {}
+    return recorded.keys() == current.keys() and all(
+        fp == current[rel] or same_content(rel, fp, current[rel], hashes, workspace)
+        for rel, fp in recorded.items())
 
 
 @dataclass
@@ -173,7 +206,7 @@ class StepEngine:
         missing = [str(p) for p in unit.inputs if not p.exists()]
         if missing:
             return "stale", f"input missing: {missing[0]}"
-        if marker.get("inputs") != self._inputs(unit):
+        if not unchanged(marker.get("inputs") or {}, self._inputs(unit), marker, self.workspace):
             return "stale", "inputs changed"
         for p in unit.outputs:
             if not p.exists():
@@ -271,6 +304,7 @@ class StepEngine:
             "inputs": self._inputs(unit),
             "outputs": [_rel(p, self.workspace) for p in unit.outputs],
             "output_fingerprints": output_fingerprints(unit.outputs, self.workspace),
+            "content_sha256": content_hashes([*unit.inputs, *unit.outputs], self.workspace),
             "started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "seed": unit.seed, "info": info, "elapsed_s": round(elapsed, 3),
         }
@@ -305,10 +339,19 @@ def _in_ws(rel: str, workspace: Path) -> Path:
 
 
 def changed_outputs(marker: dict[str, Any], workspace: Path) -> list[str]:
-    """The marker's output files (as recorded) that are gone or whose size / mtime differ."""
-    return [rel for rel, fp in (marker.get("output_fingerprints") or {}).items()
-            if not _in_ws(rel, workspace).is_file() or
-            fingerprint(_in_ws(rel, workspace)) != fp]
+    """The marker's output files (as recorded) that are gone or whose size / mtime differ,
+    save those whose mtime alone moved (`same_content`)."""
+    hashes = marker.get("content_sha256") or {}
+    out = []
+    for rel, fp in (marker.get("output_fingerprints") or {}).items():
+        path = _in_ws(rel, workspace)
+        if not path.is_file():
+            out.append(rel)
+            continue
+        now = fingerprint(path)
+        if now != fp and not same_content(rel, fp, now, hashes, workspace):
+            out.append(rel)
+    return out
 
 
 def marker_state(marker: dict[str, Any], workspace: Path) -> str:
