@@ -11,9 +11,10 @@ time of every stage. Every stage is a resumable sgpose step, so an interrupted r
 where it stopped.
 Run: .venv/bin/python benchmarks/bench_pose.py --workspace /tmp/bench_pose [--n 2000]
      [--preset lite] [--iterations N] [--solver patch-pnp,ransac] [--real-scope all|free]
-     [--objects ape,cat,driller] [--tta] (--objects: a subset of the five, default all;
-     --tta: Patch-PnP's rows also with `eval --tta`, beside the plain ones; --quick: the
-     example dataset, tiny preset)
+     [--objects ape,cat,driller] [--sources gaussian,cad] [--tta] (--objects: a subset of the
+     five, default all; --sources: either source alone, for a long run that has no time for
+     the other; --tta: Patch-PnP's rows also with `eval --tta`, beside the plain ones; --quick:
+     the example dataset, tiny preset)
 """
 
 from __future__ import annotations
@@ -84,21 +85,22 @@ def pipeline(ws: Path, objs: str, dataset: Path, a, times: dict, label: str) -> 
     return docs
 
 
-def table(objs: dict, dataset: Path, a, solver: str, gs: dict, cd: dict, keys: list) -> None:
-    """One solver's per-object table, Gaussian (G) beside CAD."""
+def table(objs: dict, dataset: Path, a, solver: str, runs: dict, keys: list) -> None:
+    """One solver's per-object table, a column pair per source run (G: Gaussian, CAD)."""
+    first = next(iter(runs.values()))
     print(f"\n{dataset.name} real test images, oracle boxes, {a.preset} preset, {solver}; "
-          f"{gs['instances']} instances (targets excluded: reconstruction views "
-          f"{gs['excluded_reconstruction_views']}, real training images "
-          f"{gs['excluded_real_training_images']})")
-    print(f"{'object':<10}" + "".join(f"{'G ' + k:>14}{'CAD ' + k:>16}" for k in keys))
+          f"{first['instances']} instances (targets excluded: reconstruction views "
+          f"{first['excluded_reconstruction_views']}, real training images "
+          f"{first['excluded_real_training_images']})")
+    print(f"{'object':<10}" + "".join(f"{lab + ' ' + k:>16}" for k in keys for lab in runs))
     for name, o in objs.items():
-        g, c = gs["per_object"].get(str(o), {}), cd["per_object"].get(str(o), {})
-        print(f"{name:<10}" + "".join(f"{g.get(k, float('nan')):>14.3f}"
-                                      f"{c.get(k, float('nan')):>16.3f}" for k in keys))
-    gm, cm = gs["summary"]["mean_over_objects"], cd["summary"]["mean_over_objects"]
-    print(f"{'mean':<10}" + "".join(f"{gm[k]:>14.3f}{cm[k]:>16.3f}" for k in keys))
-    print(f"inference: {gs['ms_per_instance']} ms per instance (Gaussian), "
-          f"{cd['ms_per_instance']} (CAD)")
+        print(f"{name:<10}" + "".join(
+            f"{d['per_object'].get(str(o), {}).get(k, float('nan')):>16.3f}"
+            for k in keys for d in runs.values()))
+    print(f"{'mean':<10}" + "".join(f"{d['summary']['mean_over_objects'][k]:>16.3f}"
+                                    for k in keys for d in runs.values()))
+    print("inference: " + ", ".join(f"{d['ms_per_instance']} ms per instance ({lab})"
+                                    for lab, d in runs.items()))
 
 
 def main() -> None:
@@ -116,8 +118,14 @@ def main() -> None:
                     help="also Patch-PnP with test-time augmentation (eval --tta)")
     ap.add_argument("--objects", default=",".join(OBJS),
                     help=f"comma-separated, of {', '.join(OBJS)}")
+    ap.add_argument("--sources", default="gaussian,cad",
+                    help="comma-separated, of gaussian (the CAD-free protocol) and cad (the "
+                         "upper baseline from the GT meshes)")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
+    sources = a.sources.split(",")
+    if not sources or any(x not in ("gaussian", "cad") for x in sources):
+        ap.error(f"--sources {a.sources}: expected gaussian, cad or both")
     ws, times = a.workspace, {}
     if a.quick:
         objs, ids = {"mug": 1, "block": 2}, [1, 2]
@@ -140,13 +148,17 @@ def main() -> None:
     names = ",".join(objs)
     sg(ws, "select-views", "--dataset", str(dataset), "--obj", names, "--n", "10",
        "--min-visib", "0.9" if not a.quick else "0.6")
-    times["reconstruct (all objects)"] = sg(ws, "reconstruct", "--obj", names, *recon)["wall_s"]
-    gs = pipeline(ws, names, dataset, a, times, "gaussian")
-    cad = cad_workspace(ws, ids, dataset / "models")
-    cd = pipeline(cad, names, dataset, a, times, "cad")
+    docs = {}
+    if "gaussian" in sources:
+        times["reconstruct (all objects)"] = sg(ws, "reconstruct", "--obj", names,
+                                                *recon)["wall_s"]
+        docs["G"] = pipeline(ws, names, dataset, a, times, "gaussian")
+    if "cad" in sources:
+        cad = cad_workspace(ws, ids, dataset / "models")
+        docs["CAD"] = pipeline(cad, names, dataset, a, times, "cad")
     keys = ["add_s_0.1d", "proj_5px", "mssd", "mspd"]
-    for solver in gs:          # each solver (and tta), then the same box-fitted
-        table(objs, dataset, a, solver, gs[solver], cd[solver], keys)
+    for solver in next(iter(docs.values())):   # each solver (and tta), then box-fitted
+        table(objs, dataset, a, solver, {lab: d[solver] for lab, d in docs.items()}, keys)
     for k, v in times.items():
         print(f"  {k:<52}{v / 60:>8.1f} min")
 
