@@ -124,7 +124,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     sources = a.sources.split(",")
-    if not sources or any(x not in ("gaussian", "cad") for x in sources):
+    if any(x not in ("gaussian", "cad") for x in sources):
         ap.error(f"--sources {a.sources}: expected gaussian, cad or both")
     ws, times = a.workspace, {}
     if a.quick:

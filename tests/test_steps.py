@@ -66,6 +66,11 @@ def test_checksum_fingerprints_ignore_mtime(tmp_path):
     st = inp.stat()
     os.utime(inp, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     assert eng.run([unit])[0].status == "skipped"
+    marker = json.loads((tmp_path / "ws/.sgpose/steps/demo/u1.done.json").read_text())
+    assert marker["inputs"][str(inp)] == "sha256:" + marker["content_sha256"][str(inp)]
+    assert marker["content_sha256"][str(inp)] == hashlib.sha256(b"a").hexdigest()
+    inp.write_text("b")             # the same size, other bytes: a sha256 that differs
+    assert eng.run([unit])[0].reason == "inputs changed"
 
 
 def _touch(path, seconds=1):

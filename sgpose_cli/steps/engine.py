@@ -68,17 +68,29 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def content_hashes(paths: list[Path], workspace: Path) -> dict[str, str]:
+def content_hashes(paths: list[Path], workspace: Path, known: dict[str, str]) -> dict[str, str]:
     """{workspace-relative path: sha256} of the files among paths (what a file whose mtime
-    moved is compared against)."""
-    return {_rel(p, workspace): sha256_file(p) for p in paths if Path(p).is_file()}
+    moved is compared against); a path whose fingerprint in known is already a sha256 (the
+    inputs under `--checksum`) is not read again."""
+    out = {}
+    for p in paths:
+        rel = _rel(p, workspace)
+        if known.get(rel, "").startswith("sha256:"):
+            out[rel] = known[rel][len("sha256:"):]
+        elif Path(p).is_file():
+            out[rel] = sha256_file(p)
+    return out
 
 
-def same_content(rel: str, recorded: str, current: str, hashes: dict[str, str],
-                 workspace: Path) -> bool:
-    """Whether a file whose fingerprint moved from recorded to current still holds the bytes
-    hashed when the marker was written (the same size, and sha256 in hashes)."""
-    if rel not in hashes or recorded.split(":")[0] != current.split(":")[0]:
+def same_file(rel: str, recorded: str, current: str, hashes: dict[str, str],
+              workspace: Path) -> bool:
+    """Whether a file still holds what a marker recorded: the same fingerprint, or, where only
+    its mtime moved (the same size), the sha256 in hashes. A sha256 fingerprint that differs
+    is other bytes."""
+    if recorded == current:
+        return True
+    if (recorded.startswith("sha256:") or rel not in hashes
+            or recorded.split(":")[0] != current.split(":")[0]):
         return False
     return sha256_file(_in_ws(rel, workspace)) == hashes[rel]
 
@@ -86,11 +98,10 @@ def same_content(rel: str, recorded: str, current: str, hashes: dict[str, str],
 def unchanged(recorded: dict[str, str], current: dict[str, str], marker: dict[str, Any],
               workspace: Path) -> bool:
     """Whether the fingerprinted files are the ones a marker recorded: the same paths, each
-    with its fingerprint or, where that moved, its content (`same_content`)."""
+    holding what it held (`same_file`)."""
     hashes = marker.get("content_sha256") or {}
     return recorded.keys() == current.keys() and all(
-        fp == current[rel] or same_content(rel, fp, current[rel], hashes, workspace)
-        for rel, fp in recorded.items())
+        same_file(rel, fp, current[rel], hashes, workspace) for rel, fp in recorded.items())
 
 
 @dataclass
@@ -297,14 +308,15 @@ class StepEngine:
 
     def _write_marker(self, unit: Unit, started: str, info: dict[str, Any], elapsed: float
                       ) -> None:
-        params = self._params(unit)
+        params, inputs = self._params(unit), self._inputs(unit)
         marker = {
             "step": self.step, "unit": unit.name, "sgpose_version": __version__,
             "params_hash": params_hash(params), "params": params,
-            "inputs": self._inputs(unit),
+            "inputs": inputs,
             "outputs": [_rel(p, self.workspace) for p in unit.outputs],
             "output_fingerprints": output_fingerprints(unit.outputs, self.workspace),
-            "content_sha256": content_hashes([*unit.inputs, *unit.outputs], self.workspace),
+            "content_sha256": content_hashes([*unit.inputs, *unit.outputs], self.workspace,
+                                             inputs),
             "started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "seed": unit.seed, "info": info, "elapsed_s": round(elapsed, 3),
         }
@@ -339,19 +351,12 @@ def _in_ws(rel: str, workspace: Path) -> Path:
 
 
 def changed_outputs(marker: dict[str, Any], workspace: Path) -> list[str]:
-    """The marker's output files (as recorded) that are gone or whose size / mtime differ,
-    save those whose mtime alone moved (`same_content`)."""
+    """The marker's output files (as recorded) that are gone or no longer hold what they held
+    (`same_file`: a file whose mtime alone moved still does)."""
     hashes = marker.get("content_sha256") or {}
-    out = []
-    for rel, fp in (marker.get("output_fingerprints") or {}).items():
-        path = _in_ws(rel, workspace)
-        if not path.is_file():
-            out.append(rel)
-            continue
-        now = fingerprint(path)
-        if now != fp and not same_content(rel, fp, now, hashes, workspace):
-            out.append(rel)
-    return out
+    return [rel for rel, fp in (marker.get("output_fingerprints") or {}).items()
+            if not _in_ws(rel, workspace).is_file() or
+            not same_file(rel, fp, fingerprint(_in_ws(rel, workspace)), hashes, workspace)]
 
 
 def marker_state(marker: dict[str, Any], workspace: Path) -> str:
