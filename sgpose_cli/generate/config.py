@@ -53,7 +53,7 @@ class GenerateConfig:
     reconstruction view around its objects (the others procedural)."""
     shadow_prob: float = 0.0
     """Share of tabletop images with a cast shadow and contact shade on the background
-    (`generate/shadows.py`); 0 until an ablation says it helps."""
+    (`generate/shadows.py`); 0: no LM-O ablation found a gain (docs/pose.md)."""
     shadow_strength: float = 0.6
     """Largest darkening of the background under a cast shadow, in [0, 1)."""
     supersample: int = 2
