@@ -162,6 +162,30 @@ def _running(pid: int) -> bool:
         return False
 
 
+def _raised_in(filename: str, function: str, exc: BaseException) -> tuple:
+    """sys.exc_info() of exc raised in `function` of a module compiled as `filename`."""
+    src = (f"def {function}(exc):\n    try:\n        raise exc\n"
+           "    except BaseException:\n        return sys.exc_info()\n")
+    space = {"sys": sys}
+    exec(compile(src, filename, "exec"), space)
+    return space[function](exc)
+
+
+def test_loader_processes_drop_only_the_resource_sharers_torn_connections():
+    from sgpose_cli.pose.train import quiet_torn_transfers
+    seen = []
+    hook = quiet_torn_transfers(lambda *info: seen.append(info[0]))
+    sharer = "/usr/lib/python3/multiprocessing/resource_sharer.py"
+    for exc in (BrokenPipeError(32, "Broken pipe"), ConnectionResetError(104, "reset"), EOFError()):
+        hook(*_raised_in(sharer, "_serve", exc))
+    assert seen == []           # the main process broke the handshake off: nothing printed
+    hook(*_raised_in(sharer, "_serve", ValueError("a bug")))
+    hook(*_raised_in("/work/sgpose_cli/pose/data.py", "_serve", BrokenPipeError(32, "pipe")))
+    hook(*_raised_in(sharer, "register", OSError(5, "I/O")))
+    hook(ValueError, ValueError("no traceback"), None)
+    assert seen == [ValueError, BrokenPipeError, OSError, ValueError]
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads processes from /proc")
 def test_sigint_stops_train_pose_and_its_loader_processes(example_export, tmp_path):
     ws = tmp_path / "ws"

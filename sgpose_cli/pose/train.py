@@ -13,6 +13,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -330,10 +331,30 @@ class PoseTraining:
 
 
 def _loader_init(worker: int, nice: int = 0) -> None:
-    """A loader process: one thread, at priority nice (19 beside CPU training)."""
+    """A loader process: one thread, at priority nice (19 beside CPU training), quiet about
+    batch transfers that the main process broke off."""
     if nice:
         os.nice(nice)
     torch.set_num_threads(1)
+    sys.excepthook = quiet_torn_transfers(sys.excepthook)
+
+
+def quiet_torn_transfers(hook: Callable) -> Callable:
+    """sys.excepthook that drops the connection errors of multiprocessing's resource-sharer
+    thread and passes every other exception to hook. A loader process hands each batch's
+    tensors to the main process over that thread (torch's file_descriptor sharing). When the
+    main process is interrupted in mid-handshake (SIGINT), the thread's accept fails with
+    BrokenPipe or ConnectionReset, and `_serve` prints it through sys.excepthook: a traceback
+    after "sgpose: interrupted". A failed transfer to a live main process raises there too,
+    so the main process still reports it."""
+    def excepthook(exc_type: type, exc: BaseException, tb) -> None:
+        code = tb.tb_frame.f_code if tb is not None else None
+        if (issubclass(exc_type, (OSError, EOFError)) and code is not None
+                and code.co_name == "_serve"
+                and Path(code.co_filename).name == "resource_sharer.py"):
+            return
+        hook(exc_type, exc, tb)
+    return excepthook
 
 
 class _Iterations(torch.utils.data.Dataset):
