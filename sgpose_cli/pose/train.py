@@ -17,6 +17,7 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from types import TracebackType
 from typing import Callable, Iterator
 
 import cv2
@@ -347,7 +348,7 @@ def quiet_torn_transfers(hook: Callable) -> Callable:
     BrokenPipe or ConnectionReset, and `_serve` prints it through sys.excepthook: a traceback
     after "sgpose: interrupted". A failed transfer to a live main process raises there too,
     so the main process still reports it."""
-    def excepthook(exc_type: type, exc: BaseException, tb) -> None:
+    def excepthook(exc_type: type, exc: BaseException, tb: TracebackType | None) -> None:
         code = tb.tb_frame.f_code if tb is not None else None
         if (issubclass(exc_type, (OSError, EOFError)) and code is not None
                 and code.co_name == "_serve"

@@ -51,12 +51,15 @@ def params_hash(params: dict[str, Any]) -> str:
     return hashlib.sha256(blob).hexdigest()
 
 
+SHA256_PREFIX = "sha256:"     # a `--checksum` fingerprint; the others are "size:mtime_ns"
+
+
 def fingerprint(path: Path, checksum: bool = False) -> str:
     """Identity of an input file: sha256 with `checksum`, else size and mtime_ns."""
     st = path.stat()
     if not checksum:
         return f"{st.st_size}:{st.st_mtime_ns}"
-    return "sha256:" + sha256_file(path)
+    return SHA256_PREFIX + sha256_file(path)
 
 
 def sha256_file(path: Path) -> str:
@@ -75,8 +78,8 @@ def content_hashes(paths: list[Path], workspace: Path, known: dict[str, str]) ->
     out = {}
     for p in paths:
         rel = _rel(p, workspace)
-        if known.get(rel, "").startswith("sha256:"):
-            out[rel] = known[rel][len("sha256:"):]
+        if known.get(rel, "").startswith(SHA256_PREFIX):
+            out[rel] = known[rel][len(SHA256_PREFIX):]
         elif Path(p).is_file():
             out[rel] = sha256_file(p)
     return out
@@ -89,7 +92,7 @@ def same_file(rel: str, recorded: str, current: str, hashes: dict[str, str],
     is other bytes."""
     if recorded == current:
         return True
-    if (recorded.startswith("sha256:") or rel not in hashes
+    if (recorded.startswith(SHA256_PREFIX) or rel not in hashes
             or recorded.split(":")[0] != current.split(":")[0]):
         return False
     return sha256_file(_in_ws(rel, workspace)) == hashes[rel]
@@ -354,9 +357,12 @@ def changed_outputs(marker: dict[str, Any], workspace: Path) -> list[str]:
     """The marker's output files (as recorded) that are gone or no longer hold what they held
     (`same_file`: a file whose mtime alone moved still does)."""
     hashes = marker.get("content_sha256") or {}
-    return [rel for rel, fp in (marker.get("output_fingerprints") or {}).items()
-            if not _in_ws(rel, workspace).is_file() or
-            not same_file(rel, fp, fingerprint(_in_ws(rel, workspace)), hashes, workspace)]
+    out = []
+    for rel, fp in (marker.get("output_fingerprints") or {}).items():
+        path = _in_ws(rel, workspace)
+        if not path.is_file() or not same_file(rel, fp, fingerprint(path), hashes, workspace):
+            out.append(rel)
+    return out
 
 
 def marker_state(marker: dict[str, Any], workspace: Path) -> str:
